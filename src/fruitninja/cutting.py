@@ -1,0 +1,188 @@
+"""Cutting: when a blade–fruit contact is a slice and when a bump, and how a sliced fruit splits.
+
+The rule (a first-order energy model; see ``CutRequirement`` and the README's "Cutting" section):
+
+* the blade must meet the fruit edge first: the blade's velocity relative to the fruit, at the contact
+  point, within ``max_edge_angle_deg`` of the edge normal x_K;
+* fast enough: ½·μ·v_n² ≥ E_cut, where E_cut = work_factor · fracture_toughness · π r² (splitting the
+  fruit through its middle, friction and deformation included by the work factor), μ the reduced mass of
+  the fruit and the arm's reflected mass at the contact point along the edge normal, v_n the relative
+  speed along that normal.
+
+Otherwise the contact is a bump and the contact model pushes the fruit away. Contact is found inside the
+simulation by a ``Simulator`` monitor: after each step it asks the scene graph for blade–fruit pairs
+closer than the distance the blade could close in the next step, judges them before the contact model
+acts, and stops ``AdvanceTo`` at a slice so that the split is applied to the context.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, EventStatus
+
+from fruitninja.planning.ninja import NinjaModel
+from fruitninja.planning.types import CutEvent, CutRequirement
+from fruitninja.scenario import CuttingConfig, FruitConfig
+from fruitninja.world import X_HALF_B, Dojo, FruitBodies
+
+BUMP_DEBOUNCE_S = 0.05
+"""Contacts with one fruit closer together than this (s) are one bump."""
+
+
+def cut_requirement(fruit: FruitConfig, cutting: CuttingConfig) -> CutRequirement:
+    """The energy model's numbers for this fruit: E_cut = work_factor · toughness · π r² (J)."""
+    energy = cutting.work_factor * cutting.fracture_toughness_j_m2 * math.pi * fruit.radius_m**2
+    return CutRequirement(cut_energy_j=energy, fruit_mass_kg=fruit.mass_kg,
+                          max_edge_angle_deg=cutting.max_edge_angle_deg)
+
+
+@dataclass
+class PendingSlice:
+    """A slice judged by the monitor, to be applied to the context once ``AdvanceTo`` has stopped."""
+
+    fruit: FruitBodies
+    event: CutEvent
+    plane_normal_W: np.ndarray
+    edge_W: np.ndarray
+
+
+@dataclass
+class CutMonitor:
+    """A ``Simulator`` monitor that finds blade–fruit contacts and judges each one.
+
+    Use ``install(simulator)``, then call ``advance(simulator, t_end)`` instead of ``AdvanceTo``: it runs
+    at full speed and applies each slice the moment the monitor finds it.
+    """
+
+    dojo: Dojo
+    ninja: NinjaModel
+    requirement: CutRequirement
+    config: CuttingConfig
+    time_step_s: float
+    events: list[CutEvent] = field(default_factory=list)
+    sliced: set[int] = field(default_factory=set)
+    pending: PendingSlice | None = None
+
+    def __post_init__(self):
+        self._fruit_of = self.dojo.fruit_by_geometry()
+        self._last_bump: dict[int, float] = {}
+        self._plant = self.dojo.plant
+
+    def install(self, simulator: Simulator) -> None:
+        """Make this the simulator's monitor."""
+        simulator.set_monitor(self._monitor)
+
+    def advance(self, simulator: Simulator, t_end: float) -> None:
+        """Advance to ``t_end`` (s), splitting every fruit the monitor finds sliced on the way."""
+        while True:
+            status = simulator.AdvanceTo(t_end)
+            if self.pending is None:
+                return
+            self._apply_slice(simulator.get_mutable_context())
+            if status.return_time() >= t_end:
+                return
+
+    # ----------------------------------------------------------------------------------------------
+    def _monitor(self, root_context: Context) -> EventStatus:
+        plant_context = self._plant.GetMyContextFromRoot(root_context)
+        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
+        # A blade point moves at most ~10 m/s relative to a fruit: look that far ahead over two steps.
+        lookahead = max(0.02, 20.0 * self.time_step_s)
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(lookahead):
+            blade_is_a = pair.id_A == self.dojo.blade_geometry
+            other = pair.id_B if blade_is_a else pair.id_A
+            if not (blade_is_a or pair.id_B == self.dojo.blade_geometry) or other not in self._fruit_of:
+                continue
+            fruit = self._fruit_of[other]
+            if fruit.fruit_id in self.sliced:
+                continue
+            p_W_blade = self._witness_W(plant_context, pair, blade_is_a)
+            event, normal_W, edge_W, closing = self._judge(plant_context, fruit, p_W_blade,
+                                                          root_context.get_time())
+            if pair.distance > closing * 1.5 * self.time_step_s and pair.distance > 0.0:
+                continue
+            if event.outcome == "sliced":
+                self.events.append(event)
+                self.sliced.add(fruit.fruit_id)
+                self.pending = PendingSlice(fruit, event, normal_W, edge_W)
+                return EventStatus.ReachedTermination(None, f"fruit {fruit.fruit_id} sliced")
+            last = self._last_bump.get(fruit.fruit_id, -np.inf)
+            if event.time_s - last > BUMP_DEBOUNCE_S:
+                self.events.append(event)
+            self._last_bump[fruit.fruit_id] = event.time_s
+        return EventStatus.DidNothing()
+
+    def _witness_W(self, plant_context: Context, pair, blade_is_a: bool) -> np.ndarray:
+        inspector = self.dojo.scene_graph.model_inspector()
+        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
+        geometry = pair.id_A if blade_is_a else pair.id_B
+        p_G = pair.p_ACa if blade_is_a else pair.p_BCb
+        del inspector
+        return query.GetPoseInWorld(geometry).multiply(p_G)
+
+    def _judge(self, plant_context: Context, fruit: FruitBodies, p_W: np.ndarray,
+               time_s: float) -> tuple[CutEvent, np.ndarray, np.ndarray, float]:
+        """The cut rule at blade point ``p_W``: the event, the blade normal and edge in W, closing speed."""
+        plant = self._plant
+        katana = self.dojo.katana_body
+        X_WK = plant.EvalBodyPoseInWorld(plant_context, katana)
+        V_WK = plant.EvalBodySpatialVelocityInWorld(plant_context, katana)
+        v_blade = V_WK.translational() + np.cross(V_WK.rotational(), p_W - X_WK.translation())
+        V_WF = plant.EvalBodySpatialVelocityInWorld(plant_context, fruit.half_a)
+        X_WF = plant.EvalBodyPoseInWorld(plant_context, fruit.half_a)
+        v_fruit = V_WF.translational() + np.cross(V_WF.rotational(), p_W - X_WF.translation())
+        relative = v_blade - v_fruit
+        R_WK = X_WK.rotation().matrix()
+        edge_W, normal_W = R_WK[:, 0], R_WK[:, 2]
+        normal_speed = float(relative @ edge_W)
+        cosine = normal_speed / max(float(np.linalg.norm(relative)), 1e-9)
+        angle = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+        q_arm = plant.GetPositions(plant_context, self.dojo.arm)
+        p_KC = X_WK.inverse().multiply(p_W)
+        blade_mass = self.ninja.effective_mass(q_arm, p_KC, edge_W)
+        margin = self.requirement.energy_margin_j(normal_speed, blade_mass)
+        sliced = angle <= self.requirement.max_edge_angle_deg and margin >= 0.0
+        to_fruit = X_WF.translation() - p_W
+        closing = max(float(relative @ to_fruit) / max(float(np.linalg.norm(to_fruit)), 1e-9), 0.0)
+        event = CutEvent(fruit_id=fruit.fruit_id, time_s=time_s, point_W=p_W,
+                         blade_speed_mps=float(np.linalg.norm(v_blade)),
+                         relative_speed_mps=float(np.linalg.norm(relative)), edge_angle_deg=angle,
+                         energy_margin_j=margin, outcome="sliced" if sliced else "bumped")
+        return event, normal_W, edge_W, closing
+
+    def _apply_slice(self, root_context: Context) -> None:
+        """Split the pending fruit along the blade plane and stop the blade touching its halves."""
+        pending, self.pending = self.pending, None
+        plant = self._plant
+        context = plant.GetMyMutableContextFromRoot(root_context)
+        fruit = pending.fruit
+        X_WF = plant.EvalBodyPoseInWorld(context, fruit.half_a)
+        V_WF = plant.EvalBodySpatialVelocityInWorld(context, fruit.half_a)
+        centre = X_WF.translation()
+        normal = pending.plane_normal_W / np.linalg.norm(pending.plane_normal_W)
+        R_WA = RotationMatrix.MakeFromOneVector(normal, 2)
+        X_WA = RigidTransform(R_WA, centre)
+        X_WB = X_WA.multiply(X_HALF_B)
+        spin_axis = np.cross(normal, pending.edge_W)
+        spin_axis = spin_axis / max(np.linalg.norm(spin_axis), 1e-9)
+        separation = self.config.separation_speed_mps
+        # Equal halves get equal and opposite kicks along the normal: momentum is conserved.
+        for body, X_WH, sign in ((fruit.half_a, X_WA, 1.0), (fruit.half_b, X_WB, -1.0)):
+            omega = V_WF.rotational() + sign * self.config.spin_radps * spin_axis
+            p_HoHcm_W = X_WH.rotation().multiply(body.default_com())
+            v_com = V_WF.translational() + sign * separation * normal
+            plant.SetFreeBodyPose(context, body, X_WH)
+            plant.SetFreeBodySpatialVelocity(context, body,
+                                             SpatialVelocity(omega, v_com - np.cross(omega, p_HoHcm_W)))
+        scene_graph = self.dojo.scene_graph
+        sg_context = scene_graph.GetMyMutableContextFromRoot(root_context)
+        scene_graph.collision_filter_manager(sg_context).Apply(
+            CollisionFilterDeclaration().ExcludeBetween(GeometrySet(self.dojo.blade_geometry),
+                                                        GeometrySet([fruit.geometry_a, fruit.geometry_b])))

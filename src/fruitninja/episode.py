@@ -1,0 +1,251 @@
+"""One episode: ``run(scenario) -> EpisodeResult``.
+
+Like Drake's ``hardware_sim.run()``, the diagram is composed step by step from the scenario: the dojo
+(arm, katana, fruit), the arm's controller, the source of fruit predictions (the camera and perception,
+or the oracle), the planner, the cut monitor and the replay recorder; then the simulator runs at full
+speed and the results are collected.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from fruitninja.cutting import CutMonitor, cut_requirement
+from fruitninja.launcher import Launch, sample_launches
+from fruitninja.perception.source import add_prediction_source
+from fruitninja.planning.ninja import NinjaModel
+from fruitninja.planning.registry import make_planner
+from fruitninja.planning.system import SwingPlannerSystem
+from fruitninja.planning.types import CutEvent, SwingPlan
+from fruitninja.scenario import FRUIT_COLORS, Scenario, scenario_as_dict
+from fruitninja.world import add_arm_controller, build_dojo, set_fruit_state
+
+FOLLOW_THROUGH_RESERVE_S = 0.3
+"""Cuts are planned no later than this before the episode ends (s), so the swing can finish."""
+
+VELOCITY_TOLERANCE = 1.02
+"""Executed joint speeds up to this fraction of the limit count as within it (tracking ripple)."""
+
+
+@dataclass
+class FruitResult:
+    """What happened to one fruit. Times in s, speeds in m/s."""
+
+    fruit_id: int
+    color: str
+    outcome: str
+    cut_time_s: float | None
+    blade_speed_mps: float | None
+    launch: Launch
+    contacts: list[CutEvent]
+
+    @property
+    def sliced(self) -> bool:
+        """True when the fruit was cut in two."""
+        return self.outcome == "sliced"
+
+    @property
+    def hit(self) -> bool:
+        """True when the blade touched the fruit at all (the paper's "hit")."""
+        return bool(self.contacts)
+
+    def summary(self) -> dict:
+        """JSON-ready values (the keys of ``episode.json``'s ``fruits``)."""
+        return {
+            "id": self.fruit_id,
+            "color": self.color,
+            "rgba": list(FRUIT_COLORS[self.color]),
+            "sliced": self.sliced,
+            "hit": self.hit,
+            "outcome": self.outcome,
+            "cut_time_s": self.cut_time_s,
+            "blade_speed_mps": self.blade_speed_mps,
+            "launch": {
+                "time_s": self.launch.launch_time_s,
+                "position_m": self.launch.position_W.tolist(),
+                "velocity_mps": self.launch.velocity_W.tolist(),
+                "target_m": self.launch.target_W.tolist(),
+                "target_time_s": self.launch.target_time_s,
+            },
+            "contacts": [c.summary() for c in self.contacts],
+        }
+
+
+@dataclass
+class EpisodeResult:
+    """Everything an episode produced; ``to_json()`` gives ``episode.json``."""
+
+    scenario: Scenario
+    fruits: list[FruitResult]
+    plans: list[SwingPlan]
+    sim_time_s: float
+    wall_time_s: float
+    blade_speed_trace: tuple[np.ndarray, np.ndarray]
+    limit_violations: dict[str, int]
+    replay_html: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def peak_blade_speed_mps(self) -> float:
+        """Highest speed of the katana frame origin over the episode (m/s), the paper's Fig. 9 measure."""
+        speeds = self.blade_speed_trace[1]
+        return float(np.max(speeds)) if len(speeds) else 0.0
+
+    @property
+    def within_limits(self) -> bool:
+        """True when the executed motion kept the iiwa 7's position, velocity and torque limits."""
+        return not any(self.limit_violations.values())
+
+    def to_json(self) -> dict:
+        """The ``episode.json`` document."""
+        return {
+            "scenario": scenario_as_dict(self.scenario),
+            "fruits": [f.summary() for f in self.fruits],
+            "plans": [p.summary() for p in self.plans],
+            "sim_time_s": self.sim_time_s,
+            "wall_time_s": self.wall_time_s,
+            "sim_speed": self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else None,
+            "peak_blade_speed_mps": self.peak_blade_speed_mps,
+            "limit_violations": dict(self.limit_violations),
+            **self.extra,
+        }
+
+
+def run(scenario: Scenario) -> EpisodeResult:
+    """Simulate one episode of ``scenario`` and return its results (nothing is written to disk)."""
+    wall_start = time.perf_counter()
+    rng = np.random.default_rng(scenario.seed)
+    ninja = NinjaModel(official_arm_model=scenario.sim.official_arm_model)
+    p0_W = ninja.katana_pose(ninja.home_q).translation()
+    launches = sample_launches(scenario.launch, scenario.fruit.count, p0_W, rng)
+    requirement = cut_requirement(scenario.fruit, scenario.cutting)
+
+    builder = DiagramBuilder()
+    dojo = build_dojo(builder, scenario)
+    controller, torque_request = add_arm_controller(builder, dojo, ninja, scenario.controller)
+
+    predictions = add_prediction_source(builder, dojo, scenario, launches)
+    paper_targets = {launch.fruit_id: (launch.target_W, launch.target_time_s) for launch in launches}
+    planner = builder.AddNamedSystem("planner", SwingPlannerSystem(
+        make_planner(scenario.planner.solver, ninja, scenario.planner, requirement), ninja.home_q,
+        scenario.planner, latest_cut_s=scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S,
+        paper_targets=paper_targets))
+    builder.Connect(predictions, planner.GetInputPort("predictions"))
+    builder.Connect(planner.GetOutputPort("desired_state"), controller.get_input_port_desired_state())
+    builder.Connect(planner.GetOutputPort("desired_acceleration"),
+                    controller.get_input_port_desired_acceleration())
+
+    dt = scenario.sim.time_step_s
+    state_log = LogVectorOutput(dojo.plant.get_state_output_port(dojo.arm), builder, dt)
+    torque_log = LogVectorOutput(torque_request, builder, dt)
+
+    meshcat = visualizer = None
+    if scenario.record_replay:
+        meshcat = Meshcat()
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, dojo.scene_graph, meshcat,
+            MeshcatVisualizerParams(publish_period=1.0 / 60.0, role=Role.kIllustration))
+
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    root_context = simulator.get_mutable_context()
+    plant_context = dojo.plant.GetMyMutableContextFromRoot(root_context)
+    dojo.plant.SetPositions(plant_context, dojo.arm, ninja.home_q)
+    for fruit, launch in zip(dojo.fruits, launches, strict=True):
+        set_fruit_state(dojo.plant, plant_context, fruit, *launch.state_at(0.0))
+
+    monitor = CutMonitor(dojo=dojo, ninja=ninja, requirement=requirement, config=scenario.cutting,
+                         time_step_s=dt)
+    monitor.install(simulator)
+    if visualizer is not None:
+        visualizer.StartRecording(False)
+    simulator.Initialize()
+    monitor.advance(simulator, scenario.sim.duration_s)
+    sim_wall = time.perf_counter() - wall_start
+
+    replay_html = None
+    if visualizer is not None:
+        visualizer.StopRecording()
+        visualizer.PublishRecording()
+        replay_html = meshcat.StaticHtml()
+
+    schedule = planner.schedule(planner.GetMyContextFromRoot(root_context))
+    arm_log = state_log.FindLog(root_context)
+    times, states = arm_log.sample_times(), arm_log.data().T
+    torques = torque_log.FindLog(root_context).data().T
+    fruits = _fruit_results(dojo, launches, monitor.events)
+    return EpisodeResult(
+        scenario=scenario, fruits=fruits, plans=list(schedule.history),
+        sim_time_s=float(root_context.get_time()), wall_time_s=sim_wall,
+        blade_speed_trace=_katana_speed_trace(ninja, times, states),
+        limit_violations=_limit_violations(ninja, states, torques),
+        replay_html=replay_html)
+
+
+def _fruit_results(dojo, launches: list[Launch], events: list[CutEvent]) -> list[FruitResult]:
+    results = []
+    for fruit, launch in zip(dojo.fruits, launches, strict=True):
+        contacts = [e for e in events if e.fruit_id == fruit.fruit_id]
+        cut = next((e for e in contacts if e.outcome == "sliced"), None)
+        outcome = "sliced" if cut is not None else ("bumped" if contacts else "missed")
+        results.append(FruitResult(fruit_id=fruit.fruit_id, color=fruit.color, outcome=outcome,
+                                   cut_time_s=None if cut is None else cut.time_s,
+                                   blade_speed_mps=None if cut is None else cut.blade_speed_mps,
+                                   launch=launch, contacts=contacts))
+    return results
+
+
+def _katana_speed_trace(ninja: NinjaModel, times: np.ndarray, states: np.ndarray,
+                        every: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Speed of the katana frame origin (m/s) at every ``every``-th logged sample."""
+    nq = ninja.num_joints
+    picked = slice(None, None, every)
+    speeds = [np.linalg.norm(ninja.point_jacobian(x[:nq], np.zeros(3))[3:] @ x[nq:]) for x in states[picked]]
+    return times[picked].copy(), np.asarray(speeds)
+
+
+def _limit_violations(ninja: NinjaModel, states: np.ndarray, torques: np.ndarray) -> dict[str, int]:
+    """Logged samples (one per time step) that left the position, velocity or torque limits."""
+    nq = ninja.num_joints
+    q, v = states[:, :nq], states[:, nq:]
+    return {
+        "position": int(np.sum(np.any((q < ninja.q_lower - 1e-3) | (q > ninja.q_upper + 1e-3), axis=1))),
+        "velocity": int(np.sum(np.any(np.abs(v) > VELOCITY_TOLERANCE * ninja.v_max, axis=1))),
+        "torque": int(np.sum(np.any(np.abs(torques) > ninja.tau_max, axis=1))),
+    }
+
+
+def write_outputs(result: EpisodeResult, out_dir: str | Path) -> dict[str, Path]:
+    """Write ``episode.json`` (and ``episode.html`` when recorded) to ``out_dir``, each atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = {"json": out / "episode.json"}
+    atomic_write_text(written["json"], json.dumps(result.to_json(), indent=2) + "\n")
+    if result.replay_html is not None:
+        written["html"] = out / "episode.html"
+        atomic_write_text(written["html"], result.replay_html)
+    return written
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise

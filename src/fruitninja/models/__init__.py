@@ -1,0 +1,339 @@
+"""Model files of the fruitninja scene: an offline KUKA LBR iiwa 7, the katana and the fruit halves.
+
+Everything here works without network access; the files live beside this module and are found through
+:func:`models_dir`. Units are SI throughout: metres, kilograms, radians, seconds, newton metres.
+
+Frames used below:
+
+* ``W``: the world frame (the iiwa base ``iiwa_link_0`` is welded to it at the origin, z up).
+* ``iiwa_link_i``: the iiwa link frames, as in the KUKA/Drake convention (see ``iiwa7.sdf``); at
+  q = 0 the arm stands straight up along +z of the base.
+* ``iiwa_flange``: a frame on ``iiwa_link_7``, 0.0455 m along its +z (0.126 m above the joint 6
+  axis): the centre of the flange face.
+* ``K``: the katana frame (body frame of link ``katana`` in ``katana.sdf``). The blade lies in K's x-y
+  plane, runs from y = +0.10 down to the tip at y = -0.65, its cutting edge faces +x_K, and its face
+  normal is z_K.
+* ``half``: the body frame of a fruit half, at the centre of its flat face, dome towards +z.
+
+Typical use::
+
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=1e-3)
+    arm, katana = add_arm_and_katana(plant)
+    parser = Parser(plant)
+    add_package(parser)   # needed for package://fruitninja_models/... (the fruit mesh)
+    parser.AddModelsFromString(fruit_half_sdf("apple_a", 0.0625, 0.1, (0.2, 0.7, 0.1, 1.0)), "sdf")
+    plant.Finalize()
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+
+__all__ = [
+    "HOME_Q",
+    "IIWA7_JOINT_NAMES",
+    "IIWA7_POSITION_LIMITS",
+    "IIWA7_TORQUE_LIMITS",
+    "IIWA7_VELOCITY_LIMITS",
+    "KATANA_BLADE",
+    "KATANA_MASS_KG",
+    "OFFICIAL_IIWA7_URL",
+    "PACKAGE_NAME",
+    "X_LINK7_KATANA",
+    "KatanaBlade",
+    "add_arm_and_katana",
+    "add_package",
+    "fruit_half_sdf",
+    "iiwa7_sdf_path",
+    "katana_composite_inertia",
+    "katana_sdf_path",
+    "models_dir",
+]
+
+#: Name under which :func:`add_package` registers :func:`models_dir` in a Drake ``PackageMap``.
+PACKAGE_NAME = "fruitninja_models"
+
+#: The official Drake model, fetched from the internet on first use (only for ``official=True``).
+OFFICIAL_IIWA7_URL = "package://drake_models/iiwa_description/sdf/iiwa7_no_collision.sdf"
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+#: Joint names of the arm, base to flange.
+IIWA7_JOINT_NAMES: tuple[str, ...] = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
+
+_POS_LIMIT = [2.96706, 2.0944, 2.96706, 2.0944, 2.96706, 2.0944, 3.05433]
+
+#: Joint position limits [rad], shape (2, 7): row 0 lower, row 1 upper (``lower, upper = ...``).
+IIWA7_POSITION_LIMITS: np.ndarray = _frozen([[-x for x in _POS_LIMIT], _POS_LIMIT])
+
+#: Joint speed limits [rad/s] (symmetric), iiwa 7 R800 (not Drake's iiwa 14 figures).
+IIWA7_VELOCITY_LIMITS: np.ndarray = _frozen([1.71, 1.71, 1.75, 2.27, 2.44, 3.14, 3.14])
+
+#: Joint torque limits [N m] (symmetric).
+IIWA7_TORQUE_LIMITS: np.ndarray = _frozen([176, 176, 110, 110, 110, 40, 40])
+
+#: Home configuration used by the paper [rad].
+HOME_Q: np.ndarray = _frozen([0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0])
+
+#: Pose of the katana frame K in the ``iiwa_link_7`` frame: p = (-0.34, 0, 0.05) m,
+#: rotation RollPitchYaw(0, -pi/2, -pi/2). With it x_K = z_7, y_K = x_7, z_K = y_7, and the katana mount's
+#: end point (-0.05, 0.34, 0)_K lands on the link 7 frame origin (the flange axis).
+X_LINK7_KATANA: RigidTransform = RigidTransform(
+    RollPitchYaw(0.0, -math.pi / 2, -math.pi / 2), [-0.34, 0.0, 0.05]
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class KatanaBlade:
+    """Geometry of the katana blade box, expressed in the katana frame K (metres).
+
+    The blade spans x in [-width/2, width/2], y in [y_min, y_max], z in [-thickness/2, thickness/2].
+    """
+
+    length: float = 0.75
+    width: float = 0.035
+    thickness: float = 0.004
+    y_min: float = -0.65  # the tip
+    y_max: float = 0.10  # the guard end
+    edge_dir_K: tuple[float, float, float] = (1.0, 0.0, 0.0)  # the cutting edge faces +x_K
+    normal_K: tuple[float, float, float] = (0.0, 0.0, 1.0)  # normal of the blade plane
+    tip_dir_K: tuple[float, float, float] = (0.0, -1.0, 0.0)  # long axis, guard -> tip
+
+    @property
+    def edge_x(self) -> float:
+        """x coordinate [m] of the cutting edge face in K."""
+        return 0.5 * self.width
+
+    @property
+    def centre_K(self) -> tuple[float, float, float]:
+        """Centre [m] of the blade box in K."""
+        return (0.0, 0.5 * (self.y_min + self.y_max), 0.0)
+
+
+#: The katana blade as modelled in ``katana.sdf``.
+KATANA_BLADE = KatanaBlade()
+
+#: Total katana mass [kg].
+KATANA_MASS_KG = 1.0
+
+
+def models_dir() -> Path:
+    """Absolute path of the folder holding the model files (``iiwa7.sdf``, ``katana.sdf``, ...)."""
+    return Path(__file__).resolve().parent
+
+
+def iiwa7_sdf_path() -> Path:
+    """Path of the offline iiwa 7 model ``iiwa7.sdf`` (model "iiwa7", base ``iiwa_link_0`` not welded)."""
+    return models_dir() / "iiwa7.sdf"
+
+
+def katana_sdf_path() -> Path:
+    """Path of ``katana.sdf`` (model "katana", one link "katana" whose body frame is K)."""
+    return models_dir() / "katana.sdf"
+
+
+def add_package(parser: Parser) -> None:
+    """Register :func:`models_dir` as package ``fruitninja_models`` in ``parser.package_map()``.
+
+    Afterwards ``package://fruitninja_models/hemisphere.obj`` resolves. Calling it again is a no-op;
+    a registration of the same name pointing elsewhere raises ``ValueError``.
+    """
+    package_map = parser.package_map()
+    if package_map.Contains(PACKAGE_NAME):
+        existing = Path(package_map.GetPath(PACKAGE_NAME)).resolve()
+        if existing != models_dir():
+            raise ValueError(
+                f"package {PACKAGE_NAME!r} is already registered at {existing}, not {models_dir()}"
+            )
+        return
+    package_map.Add(PACKAGE_NAME, str(models_dir()))
+
+
+# --- katana mass properties --------------------------------------------------------------------------
+# (mass kg, centre in K, shape) of each part; see katana.sdf for the geometry.
+_KATANA_PARTS: tuple[tuple[str, float, tuple[float, float, float], tuple], ...] = (
+    ("blade", 0.60, (0.0, -0.275, 0.0), ("box", (0.035, 0.75, 0.004))),
+    ("guard", 0.10, (0.0, 0.105, 0.0), ("cylinder", 0.035, 0.01, 1)),  # radius, length, axis index (y)
+    ("handle", 0.25, (0.0, 0.25, 0.0), ("cylinder", 0.015, 0.28, 1)),
+    ("mount", 0.05, (-0.025, 0.34, 0.0), ("cylinder", 0.03, 0.05, 0)),  # along x
+)
+
+
+def _solid_inertia(mass: float, shape: tuple) -> np.ndarray:
+    """Rotational inertia [kg m^2] of a uniform box or cylinder about its own centre, K axes."""
+    if shape[0] == "box":
+        a, b, c = shape[1]
+        return mass / 12.0 * np.diag([b * b + c * c, a * a + c * c, a * a + b * b])
+    _, r, h, axis = shape
+    i_axial = 0.5 * mass * r * r
+    i_trans = mass * (3.0 * r * r + h * h) / 12.0
+    d = np.full(3, i_trans)
+    d[axis] = i_axial
+    return np.diag(d)
+
+
+def katana_composite_inertia() -> tuple[float, np.ndarray, np.ndarray]:
+    """Composite mass properties of the katana: ``(mass kg, p_KScm_K m, I_Scm_K kg m^2)``.
+
+    The parts (blade 0.6 kg box, guard 0.1 kg disc, handle 0.25 kg and mount 0.05 kg cylinders) are
+    treated as uniform solids; each part's inertia about its own centre is shifted to the composite
+    centre of mass with the parallel-axis theorem, I += m (|d|^2 E - d d^T). ``katana.sdf`` carries these
+    numbers (the tests check that they agree).
+    """
+    masses = np.array([p[1] for p in _KATANA_PARTS])
+    centres = np.array([p[2] for p in _KATANA_PARTS])
+    mass = float(masses.sum())
+    com = masses @ centres / mass
+    inertia = np.zeros((3, 3))
+    for _, m, c, shape in _KATANA_PARTS:
+        d = np.asarray(c) - com
+        inertia += _solid_inertia(m, shape) + m * (d @ d * np.eye(3) - np.outer(d, d))
+    return mass, com, inertia
+
+
+# --- fruit -------------------------------------------------------------------------------------------
+_PROXIMITY = """<drake:proximity_properties>
+          <drake:point_contact_stiffness>1e5</drake:point_contact_stiffness>
+          <drake:hunt_crossley_dissipation>0.5</drake:hunt_crossley_dissipation>
+          <drake:mu_dynamic>0.3</drake:mu_dynamic>
+          <drake:mu_static>0.3</drake:mu_static>
+        </drake:proximity_properties>"""
+
+_DEFAULT_FLESH_RGBA = (0.98, 0.92, 0.72, 1.0)
+
+
+def _rgba_text(rgba: tuple[float, float, float, float], what: str) -> str:
+    values = [float(v) for v in rgba]
+    if len(values) != 4 or not all(0.0 <= v <= 1.0 for v in values):
+        raise ValueError(f"{what} must be 4 numbers in [0, 1], got {rgba!r}")
+    return " ".join(f"{v:.6g}" for v in values)
+
+
+def fruit_half_sdf(
+    model_name: str,
+    radius_m: float,
+    mass_kg: float,
+    rgba: tuple[float, float, float, float],
+    *,
+    flesh_rgba: tuple[float, float, float, float] = _DEFAULT_FLESH_RGBA,
+) -> str:
+    """SDFormat text of one fruit half: a solid half sphere of radius ``radius_m`` [m], ``mass_kg`` [kg].
+
+    The model has one link named ``half``; its body frame is at the centre of the flat face, dome towards
+    +z. Visuals: the hemisphere mesh scaled by the radius in ``rgba`` (skin), and a flesh-coloured disc
+    (radius 0.97 r, 2 mm thick) lying on the flat face, so a cut face shows flesh. Its underside sits
+    1.9 mm below z = 0: a disc entirely inside the closed mesh would be hidden by the mesh's own flat
+    face. Collision: the scaled mesh declared convex, named ``half_collision``, with point-contact
+    stiffness 1e5 N/m, Hunt-Crossley dissipation 0.5 s/m and friction 0.3. Inertial: COM at z = 3r/8,
+    Ixx = Iyy = 83/320 m r^2, Izz = 2/5 m r^2 about the COM.
+
+    Load with ``parser.AddModelsFromString(text, "sdf")`` after :func:`add_package` (the mesh URI is
+    ``package://fruitninja_models/hemisphere.obj``).
+    """
+    r = float(radius_m)
+    m = float(mass_kg)
+    if not (math.isfinite(r) and r > 0.0):
+        raise ValueError(f"radius_m must be positive, got {radius_m!r}")
+    if not (math.isfinite(m) and m > 0.0):
+        raise ValueError(f"mass_kg must be positive, got {mass_kg!r}")
+    if not model_name or any(c in model_name for c in "<>&\"'") or model_name.startswith("__"):
+        raise ValueError(f"invalid model name {model_name!r}")
+    skin = _rgba_text(rgba, "rgba")
+    flesh = _rgba_text(flesh_rgba, "flesh_rgba")
+    ixx = 83.0 / 320.0 * m * r * r
+    izz = 2.0 / 5.0 * m * r * r
+    disc_thickness = 0.002
+    disc_z = 0.0001 - 0.5 * disc_thickness  # top face 0.1 mm above z = 0, underside 1.9 mm below
+    mesh = f"""<uri>package://{PACKAGE_NAME}/hemisphere.obj</uri>
+            <scale>{r:.9g} {r:.9g} {r:.9g}</scale>"""
+    return f"""<?xml version="1.0"?>
+<sdf version="1.9" xmlns:drake="http://drake.mit.edu">
+  <model name="{escape(model_name)}">
+    <link name="half">
+      <inertial>
+        <pose>0 0 {3.0 * r / 8.0:.9g} 0 0 0</pose>
+        <mass>{m:.9g}</mass>
+        <inertia>
+          <ixx>{ixx:.9g}</ixx><ixy>0</ixy><ixz>0</ixz>
+          <iyy>{ixx:.9g}</iyy><iyz>0</iyz>
+          <izz>{izz:.9g}</izz>
+        </inertia>
+      </inertial>
+      <visual name="skin">
+        <geometry>
+          <mesh>
+            {mesh}
+          </mesh>
+        </geometry>
+        <material><diffuse>{skin}</diffuse></material>
+      </visual>
+      <visual name="flesh">
+        <pose>0 0 {disc_z:.9g} 0 0 0</pose>
+        <geometry>
+          <cylinder><radius>{0.97 * r:.9g}</radius><length>{disc_thickness}</length></cylinder>
+        </geometry>
+        <material><diffuse>{flesh}</diffuse></material>
+      </visual>
+      <collision name="half_collision">
+        <geometry>
+          <mesh>
+            {mesh}
+            <drake:declare_convex/>
+          </mesh>
+        </geometry>
+        {_PROXIMITY}
+      </collision>
+    </link>
+  </model>
+</sdf>
+"""
+
+
+# --- arm + katana ------------------------------------------------------------------------------------
+def add_arm_and_katana(
+    plant: MultibodyPlant, parser: Parser | None = None, *, official: bool = False
+) -> tuple[ModelInstanceIndex, ModelInstanceIndex]:
+    """Add the iiwa 7 (base welded to W at the origin) holding the katana; return (arm, katana).
+
+    ``iiwa_link_0`` is welded to the world frame with the identity pose, and the katana frame K is welded
+    to ``iiwa_link_7`` with :data:`X_LINK7_KATANA`. Call before ``plant.Finalize()``. ``parser`` must
+    belong to ``plant`` (a new ``Parser(plant)`` is made if omitted).
+
+    With ``official=True`` the official Drake model (:data:`OFFICIAL_IIWA7_URL`, fetched from the
+    internet) replaces the offline ``iiwa7.sdf``; if it cannot be loaded a ``RuntimeError`` is raised.
+    """
+    if parser is None:
+        parser = Parser(plant)
+    elif parser.plant() is not plant:
+        raise ValueError("parser belongs to a different MultibodyPlant")
+    if official:
+        try:
+            (arm,) = parser.AddModels(url=OFFICIAL_IIWA7_URL)
+        except Exception as exc:  # any failure means "not available here"
+            raise RuntimeError(
+                f"the official Drake iiwa 7 model ({OFFICIAL_IIWA7_URL}) could not be fetched or loaded "
+                f"({type(exc).__name__}: {exc}); the default offline model (official=False) works without "
+                "network access"
+            ) from exc
+    else:
+        (arm,) = parser.AddModels(str(iiwa7_sdf_path()))
+    (katana,) = parser.AddModels(str(katana_sdf_path()))
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("iiwa_link_0", arm), RigidTransform())
+    plant.WeldFrames(
+        plant.GetFrameByName("iiwa_link_7", arm), plant.GetFrameByName("katana", katana), X_LINK7_KATANA
+    )
+    return arm, katana

@@ -1,0 +1,83 @@
+"""The "ninja" plant (paper Fig. 3): the arm and katana alone, for planning and control.
+
+Planners get kinematics and dynamics from here and never touch the simulated dojo.
+World frame W, katana frame K (see ``fruitninja.models``), joint angles in rad.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
+
+from fruitninja.models import (
+    HOME_Q,
+    IIWA7_POSITION_LIMITS,
+    IIWA7_TORQUE_LIMITS,
+    IIWA7_VELOCITY_LIMITS,
+    KATANA_BLADE,
+    add_arm_and_katana,
+)
+
+
+class NinjaModel:
+    """Arm + katana in a continuous ``MultibodyPlant`` with its own context (not thread-safe)."""
+
+    def __init__(self, official_arm_model: bool = False):
+        plant = MultibodyPlant(0.0)
+        self.arm, self.katana = add_arm_and_katana(plant, official=official_arm_model)
+        plant.Finalize()
+        self.plant = plant
+        self.context = plant.CreateDefaultContext()
+        self.katana_frame = plant.GetFrameByName("katana", self.katana)
+        self.world_frame = plant.world_frame()
+        self.q_lower, self.q_upper = (np.asarray(x, dtype=float) for x in IIWA7_POSITION_LIMITS)
+        self.v_max = np.asarray(IIWA7_VELOCITY_LIMITS, dtype=float)
+        self.tau_max = np.asarray(IIWA7_TORQUE_LIMITS, dtype=float)
+        self.home_q = np.asarray(HOME_Q, dtype=float)
+        self.blade = KATANA_BLADE
+        self._forces = MultibodyForces(plant)
+
+    @property
+    def num_joints(self) -> int:
+        """Number of arm joints (7)."""
+        return self.plant.num_positions()
+
+    def set_q(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Set joint positions (rad) and optionally velocities (rad/s) in the planning context."""
+        self.plant.SetPositions(self.context, q)
+        self.plant.SetVelocities(self.context, np.zeros(self.num_joints) if v is None else v)
+
+    def katana_pose(self, q: np.ndarray) -> RigidTransform:
+        """X_WK: the katana frame's pose in W at joint positions ``q``."""
+        self.set_q(q)
+        return self.katana_frame.CalcPoseInWorld(self.context)
+
+    def point_jacobian(self, q: np.ndarray, p_KC: np.ndarray) -> np.ndarray:
+        """6×7 spatial-velocity Jacobian [ω_W; v_WC] of point C fixed in K (p_KC in m), in W."""
+        self.set_q(q)
+        return self.plant.CalcJacobianSpatialVelocity(
+            self.context, JacobianWrtVariable.kV, self.katana_frame, np.asarray(p_KC, dtype=float),
+            self.world_frame, self.world_frame)
+
+    def effective_mass(self, q: np.ndarray, p_KC: np.ndarray, direction_W: np.ndarray) -> float:
+        """The arm's reflected mass (kg) at point C of K (p_KC, m) along unit ``direction_W``.
+
+        m = 1 / (uᵀ J M⁻¹ Jᵀ u), with J the translational Jacobian of C and M the joint-space mass matrix:
+        the mass a push along u at C feels, the motors left out.
+        """
+        self.set_q(q)
+        jacobian = self.plant.CalcJacobianTranslationalVelocity(
+            self.context, JacobianWrtVariable.kV, self.katana_frame, np.asarray(p_KC, dtype=float),
+            self.world_frame, self.world_frame)
+        mass_matrix = self.plant.CalcMassMatrix(self.context)
+        row = np.asarray(direction_W, dtype=float) @ jacobian
+        return float(1.0 / (row @ np.linalg.solve(mass_matrix, row)))
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Joint torques (N·m) that realise accelerations ``a`` (rad/s²) at state (q, v), gravity included."""
+        self.set_q(q, v)
+        self._forces.SetZero()
+        self.plant.CalcForceElementsContribution(self.context, self._forces)
+        return self.plant.CalcInverseDynamics(self.context, a, self._forces)

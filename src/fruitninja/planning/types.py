@@ -1,0 +1,175 @@
+"""The small typed values that flow between perception, planning and the simulation.
+
+World frame W: z up, the arm's base at the origin. Metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY_W = np.array([0.0, 0.0, -9.81])
+"""Gravitational acceleration in W (m/s²); the dojo plant uses the same value."""
+
+
+@dataclass(frozen=True)
+class FruitPrediction:
+    """A ballistic prediction of one fruit's centre.
+
+    The fruit is at ``position_W`` with velocity ``velocity_W`` at sim time ``reference_time_s`` and
+    falls freely under ``GRAVITY_W`` afterwards. ``covariance`` is the 6×6 covariance of
+    (position, velocity) at the reference time (m², m²/s); the oracle gives zeros.
+    """
+
+    fruit_id: int
+    reference_time_s: float
+    position_W: np.ndarray
+    velocity_W: np.ndarray
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    radius_m: float = 0.075
+    observations: int = 0
+
+    def position_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Centre position in W (m) at sim time(s) ``t`` (s); shape (3,) or (len(t), 3)."""
+        dt = np.asarray(t, dtype=float) - self.reference_time_s
+        dt = dt[..., None]
+        return self.position_W + self.velocity_W * dt + 0.5 * GRAVITY_W * dt**2
+
+    def velocity_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Centre velocity in W (m/s) at sim time(s) ``t`` (s)."""
+        dt = np.asarray(t, dtype=float) - self.reference_time_s
+        return self.velocity_W + GRAVITY_W * dt[..., None]
+
+    def position_std_at(self, t: float) -> float:
+        """Root of the trace of the position covariance propagated to time ``t`` (m)."""
+        dt = float(t) - self.reference_time_s
+        transfer = np.hstack([np.eye(3), dt * np.eye(3)])
+        return float(np.sqrt(max(np.trace(transfer @ self.covariance @ transfer.T), 0.0)))
+
+
+@dataclass
+class SwingPlan:
+    """A planned swing: a joint trajectory for the arm, with when and where it should cut.
+
+    ``trajectory`` is a Drake ``Trajectory`` in joint space (rad) whose local time 0 is the sim time
+    ``start_time_s`` (s); it lasts ``end_time_s - start_time_s``. Before the start the arm holds the
+    trajectory's first value, after the end its last. It is ``None`` when the solver failed, and then
+    the arm stays where it is.
+    """
+
+    solver: str
+    fruit_id: int
+    success: bool
+    solve_time_s: float
+    plan_time_s: float
+    trajectory: object | None = None
+    start_time_s: float = float("nan")
+    end_time_s: float = float("nan")
+    predicted_cut_time_s: float = float("nan")
+    predicted_cut_point_W: np.ndarray | None = None
+    predicted_blade_speed_mps: float = float("nan")
+    message: str = ""
+    late: bool = False
+    attempts: int = 0
+
+    def summary(self) -> dict:
+        """The plan as plain JSON-ready values (no trajectory)."""
+        point = None if self.predicted_cut_point_W is None else [float(x) for x in self.predicted_cut_point_W]
+        return {
+            "solver": self.solver,
+            "fruit_id": self.fruit_id,
+            "success": bool(self.success),
+            "solve_time_s": float(self.solve_time_s),
+            "plan_time_s": float(self.plan_time_s),
+            "start_time_s": _finite_or_none(self.start_time_s),
+            "end_time_s": _finite_or_none(self.end_time_s),
+            "predicted_cut_time_s": _finite_or_none(self.predicted_cut_time_s),
+            "predicted_cut_point": point,
+            "predicted_blade_speed_mps": _finite_or_none(self.predicted_blade_speed_mps),
+            "late": bool(self.late),
+            "attempts": int(self.attempts),
+            "message": self.message,
+        }
+
+
+@dataclass
+class CutEvent:
+    """One blade–fruit contact, judged by the cutting rule.
+
+    ``outcome`` is ``"sliced"`` or ``"bumped"``. Point in W (m), speeds in m/s, angle in degrees,
+    ``energy_margin_j`` is the available minus the required cutting energy (J).
+    """
+
+    fruit_id: int
+    time_s: float
+    point_W: np.ndarray
+    blade_speed_mps: float
+    relative_speed_mps: float
+    edge_angle_deg: float
+    energy_margin_j: float
+    outcome: str
+
+    def summary(self) -> dict:
+        """The event as plain JSON-ready values."""
+        return {
+            "fruit_id": self.fruit_id,
+            "time_s": float(self.time_s),
+            "point": [float(x) for x in self.point_W],
+            "blade_speed_mps": float(self.blade_speed_mps),
+            "relative_speed_mps": float(self.relative_speed_mps),
+            "edge_angle_deg": float(self.edge_angle_deg),
+            "energy_margin_j": float(self.energy_margin_j),
+            "outcome": self.outcome,
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What a planner is asked: swing at this fruit, from this arm configuration, not before this time.
+
+    ``start_q`` (rad) is where the arm will be, at rest, at ``earliest_start_s`` (sim time, s). Cuts later
+    than ``latest_cut_s`` are of no use. ``paper_target_W``/``paper_target_time_s``, when given, are the
+    launch target the paper's planners were handed (the solver study); other planners ignore them.
+    """
+
+    prediction: FruitPrediction
+    start_q: np.ndarray
+    earliest_start_s: float
+    plan_time_s: float
+    latest_cut_s: float
+    paper_target_W: np.ndarray | None = None
+    paper_target_time_s: float | None = None
+
+
+@dataclass(frozen=True)
+class CutRequirement:
+    """What a clean cut needs: the first-order energy model of ``fruitninja.cutting``.
+
+    Splitting the fruit takes ``cut_energy_j`` (J). An unsupported fruit resists only by its inertia, so
+    the energy available is the kinetic energy of the blade–fruit encounter in their centre-of-mass
+    frame, ½·μ·v_n², with μ the reduced mass of the fruit and the blade's effective mass at the contact
+    point and v_n the relative speed along the edge normal. The relative velocity must also lie within
+    ``max_edge_angle_deg`` of the edge normal (edge first).
+    """
+
+    cut_energy_j: float
+    fruit_mass_kg: float
+    max_edge_angle_deg: float
+
+    def reduced_mass_kg(self, blade_mass_kg: float) -> float:
+        """Reduced mass (kg) of the fruit and a blade of effective mass ``blade_mass_kg``."""
+        return self.fruit_mass_kg * blade_mass_kg / (self.fruit_mass_kg + blade_mass_kg)
+
+    def energy_margin_j(self, normal_speed_mps: float, blade_mass_kg: float) -> float:
+        """Available minus needed cutting energy (J) at relative normal speed ``normal_speed_mps``."""
+        available = 0.5 * self.reduced_mass_kg(blade_mass_kg) * max(normal_speed_mps, 0.0) ** 2
+        return available - self.cut_energy_j
+
+    def min_normal_speed_mps(self, blade_mass_kg: float) -> float:
+        """Least relative normal speed (m/s) that cuts, for a blade of effective mass ``blade_mass_kg``."""
+        return float(np.sqrt(2.0 * self.cut_energy_j / self.reduced_mass_kg(blade_mass_kg)))

@@ -1,0 +1,135 @@
+"""The simulated "dojo" (arm, katana and fruit, paper Fig. 3) and the arm's position controller.
+
+World frame W: z up, the arm's base at the origin. Each fruit is two half spheres (``fruit{i}_a`` dome
+along +z of its frame, ``fruit{i}_b`` dome along −z) that fly together until cut; the two halves of a
+fruit never collide with each other (on Drake 1.51 two flat faces pressed together report contact at
+a depth of about 1e-16 m at random moments).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometryId, GeometrySet, SceneGraph
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import RigidBody
+from pydrake.systems.controllers import InverseDynamicsController
+from pydrake.systems.framework import Context, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import Saturation
+
+from fruitninja.models import HOME_Q, add_arm_and_katana, add_package, fruit_half_sdf
+from fruitninja.planning.ninja import NinjaModel
+from fruitninja.scenario import FRUIT_COLORS, ControllerConfig, Scenario
+
+X_HALF_B = RigidTransform(RotationMatrix.MakeXRotation(np.pi))
+"""Pose of half b relative to half a when the fruit is whole: flat faces together, domes apart."""
+
+
+@dataclass(frozen=True)
+class FruitBodies:
+    """The two rigid bodies of one fruit in the dojo, and their collision geometries."""
+
+    fruit_id: int
+    color: str
+    half_a: RigidBody
+    half_b: RigidBody
+    geometry_a: GeometryId
+    geometry_b: GeometryId
+
+
+@dataclass
+class Dojo:
+    """Handles into the simulated world: the plant, its scene graph, the arm, katana and fruit."""
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    arm: object
+    katana: object
+    katana_body: RigidBody
+    blade_geometry: GeometryId
+    fruits: list[FruitBodies]
+
+    def fruit_by_geometry(self) -> dict[GeometryId, FruitBodies]:
+        """Map from a half's collision geometry to its fruit."""
+        table = {}
+        for fruit in self.fruits:
+            table[fruit.geometry_a] = fruit
+            table[fruit.geometry_b] = fruit
+        return table
+
+
+def build_dojo(builder: DiagramBuilder, scenario: Scenario) -> Dojo:
+    """Add the dojo plant and scene graph to ``builder``: arm, katana and ``scenario.fruit.count`` fruit."""
+    config = MultibodyPlantConfig(time_step=scenario.sim.time_step_s, discrete_contact_approximation="sap")
+    plant, scene_graph = AddMultibodyPlant(config, builder)
+    parser = Parser(plant)
+    add_package(parser)
+    arm, katana = add_arm_and_katana(plant, parser, official=scenario.sim.official_arm_model)
+    half_mass = 0.5 * scenario.fruit.mass_kg
+    bodies = []
+    for fruit_id in range(scenario.fruit.count):
+        color = scenario.fruit.colors[fruit_id % len(scenario.fruit.colors)]
+        halves = []
+        for side in ("a", "b"):
+            text = fruit_half_sdf(f"fruit{fruit_id}_{side}", scenario.fruit.radius_m, half_mass,
+                                  FRUIT_COLORS[color])
+            (instance,) = parser.AddModelsFromString(text, "sdf")
+            halves.append(plant.GetBodyByName("half", instance))
+        bodies.append(halves)
+    plant.Finalize()
+
+    inspector = scene_graph.model_inspector()
+    katana_body = plant.GetBodyByName("katana", katana)
+    (blade_geometry,) = [g for g in plant.GetCollisionGeometriesForBody(katana_body)
+                         if inspector.GetName(g).endswith("blade_collision")]
+    fruits = []
+    manager = scene_graph.collision_filter_manager()
+    for fruit_id, (half_a, half_b) in enumerate(bodies):
+        (geometry_a,) = plant.GetCollisionGeometriesForBody(half_a)
+        (geometry_b,) = plant.GetCollisionGeometriesForBody(half_b)
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet([geometry_a, geometry_b])))
+        color = scenario.fruit.colors[fruit_id % len(scenario.fruit.colors)]
+        fruits.append(FruitBodies(fruit_id, color, half_a, half_b, geometry_a, geometry_b))
+    return Dojo(plant=plant, scene_graph=scene_graph, arm=arm, katana=katana, katana_body=katana_body,
+                blade_geometry=blade_geometry, fruits=fruits)
+
+
+def add_arm_controller(builder: DiagramBuilder, dojo: Dojo, ninja: NinjaModel,
+                       config: ControllerConfig) -> tuple[InverseDynamicsController, OutputPort]:
+    """Inverse-dynamics position control of the arm, torques clipped to the iiwa 7 limits.
+
+    The controller (on the ninja plant) reads the arm's measured state from the dojo and tracks a desired
+    state and acceleration (connect its ``desired_state`` and ``desired_acceleration`` inputs). Returns
+    the controller and its unclipped torque output (N·m), for checking the limits afterwards.
+    """
+    controller = builder.AddNamedSystem(
+        "arm_controller",
+        InverseDynamicsController(ninja.plant, np.asarray(config.kp), np.asarray(config.ki),
+                                  np.asarray(config.kd), has_reference_acceleration=True))
+    saturation = builder.AddNamedSystem("torque_limits", Saturation(-ninja.tau_max, ninja.tau_max))
+    builder.Connect(dojo.plant.get_state_output_port(dojo.arm), controller.get_input_port_estimated_state())
+    builder.Connect(controller.get_output_port_control(), saturation.get_input_port())
+    builder.Connect(saturation.get_output_port(), dojo.plant.get_actuation_input_port(dojo.arm))
+    return controller, controller.get_output_port_control()
+
+
+def set_fruit_state(plant: MultibodyPlant, context: Context, fruit: FruitBodies, p_WF: np.ndarray,
+                    v_WF: np.ndarray, R_WA: RotationMatrix | None = None) -> None:
+    """Place a whole fruit with its centre at ``p_WF`` (m) moving at ``v_WF`` (m/s), not spinning."""
+    X_WA = RigidTransform(R_WA if R_WA is not None else RotationMatrix(), p_WF)
+    plant.SetFreeBodyPose(context, fruit.half_a, X_WA)
+    plant.SetFreeBodyPose(context, fruit.half_b, X_WA.multiply(X_HALF_B))
+    for body in (fruit.half_a, fruit.half_b):
+        plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), v_WF))
+
+
+@functools.cache
+def home_katana_origin_W() -> np.ndarray:
+    """Position (m, in W) of the katana frame origin at the paper's home configuration: p0 of §III.2."""
+    ninja = NinjaModel()
+    return ninja.katana_pose(np.asarray(HOME_Q)).translation().copy()
