@@ -105,10 +105,10 @@ class CuttingConfig:
     """The cutting rule (see ``fruitninja.cutting``): edge-first and fast enough, or a bump."""
 
     max_edge_angle_deg: float = 45.0
-    # Fracture toughness of the flesh (J/m²): apple is about 200; a soft ripe fruit less.
-    fracture_toughness_j_m2: float = 150.0
+    # Fracture toughness of the flesh (J/m²): apple about 200, potato about 1300; a soft fruit less.
+    fracture_toughness_j_m2: float = 100.0
     # Total cutting work over fracture work (friction and deformation add to fracture).
-    work_factor: float = 2.0
+    work_factor: float = 1.5
     # Speed at which each half leaves the cut plane (m/s), and the spin each gets (rad/s).
     separation_speed_mps: float = 0.6
     spin_radps: float = 4.0

@@ -17,12 +17,13 @@ import numpy as np
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import SnoptSolver
 from pydrake.trajectories import PiecewisePolynomial
+from scipy.optimize import linprog
 
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import CutRequirement, FruitPrediction, PlanRequest, SwingPlan
 from fruitninja.scenario import PlannerConfig
 
-ACCELERATION_LIMITS = np.array([10.0, 10.0, 12.0, 14.0, 16.0, 20.0, 20.0])
+ACCELERATION_LIMITS = np.array([16.0, 16.0, 20.0, 22.0, 26.0, 32.0, 32.0])
 """Joint accelerations our swings may use (rad/s²); torques are then checked against the iiwa 7 limits."""
 
 SPEED_MARGIN = 1.25
@@ -31,11 +32,46 @@ SPEED_MARGIN = 1.25
 JOINT_LIMIT_MARGIN = 0.12
 """Cut configurations keep this far inside the position limits (rad), leaving room to follow through."""
 
-BLADE_REGION_Y_K = (-0.55, -0.06)
-"""Span of the blade (y in K, m) where the fruit centre may meet it: clear of the guard and the tip."""
+BLADE_REGION_Y_K = (-0.40, -0.06)
+"""Span of the blade (y in K, m) where the fruit centre may meet it: the inner half, clear of the guard.
+
+Near the hilt the arm's reflected mass at the blade is three to four times what it is at the tip, so
+the same swing carries more cutting energy there.
+"""
+
+ASSUMED_BLADE_SPEED_MPS = 2.0
+"""Blade speed assumed when choosing the edge direction, before the swing's real speed is known (m/s)."""
+
+TYPICAL_BLADE_SPEED_MPS = 1.5
+TYPICAL_BLADE_MASS_KG = 1.2
+SPEED_SHORTFALL_PENALTY = 0.3
+"""Choosing the cut time: a swing within the limits moves the blade at about TYPICAL_BLADE_SPEED_MPS, with
+the arm's reflected mass about TYPICAL_BLADE_MASS_KG; each m/s the encounter would fall short of the cut
+speed costs as much as SPEED_SHORTFALL_PENALTY metres farther from the blade's sweet spot."""
+
+TRAVEL_TIME_WEIGHT = 10.0
+"""Weight of the cut configuration's largest joint travel time (s) against its weighted travel (s²)."""
+
+EDGE_CONE_DEG = 25.0
+EDGE_ANGLE_MARGIN_DEG = 10.0
+"""The cut configuration's edge normal may lie up to EDGE_CONE_DEG from the expected relative velocity
+(freedom that keeps the arm's motion short); the achieved edge angle must stay EDGE_ANGLE_MARGIN_DEG inside
+the cutting rule's limit."""
+
+MAX_BLADE_TILT_RATE = 3.0
+"""Fastest the blade may turn out of its own plane at the cut (rad/s): a few degrees over the cut."""
 
 MAX_INTERCEPT_TIMES = 7
 """How many cut times along the predicted path a plan tries before it gives up."""
+
+MIN_CUT_TIME_SPACING_S = 0.04
+"""Cut times tried by one plan lie at least this far apart (s)."""
+
+SIMILAR_SWING_WINDOW_S = 0.3
+"""Cut times this close (s) need similar swings: one too slow for its cut time rules out its neighbours."""
+
+MAX_SCORE_M = 0.9
+"""Points of the path scoring worse than this (m from the blade's sweet spot) are out of reach."""
 
 
 @dataclass(frozen=True)
@@ -68,15 +104,24 @@ class InterceptPlanner:
         X_WK_home = ninja.katana_pose(ninja.home_q)
         self._sweet_spot_W = X_WK_home.multiply(np.array([0.0, np.mean(BLADE_REGION_Y_K), 0.0]))
         self._blade_axis_home_W = -X_WK_home.rotation().matrix()[:, 1]
+        self._typical_required_speed = requirement.min_normal_speed_mps(TYPICAL_BLADE_MASS_KG)
 
     # ----------------------------------------------------------------------------------------------
     def plan(self, request: PlanRequest) -> SwingPlan:
-        """Plan one swing at ``request.prediction``; failures come back as ``success=False``."""
+        """Plan one swing at ``request.prediction``; failures come back as ``success=False``.
+
+        Cut times are tried best first. When a swing needs more time than is left before its cut time,
+        nearby cut times (similar arm configurations, similar swings) that leave no more time are skipped.
+        """
         started = time.perf_counter()
-        attempts = 0
+        times, scores = self.score_cut_times(request)
+        tried: list[float] = []
         message = "no cut time along the predicted path is within reach"
-        for t_cut in self.candidate_cut_times(request):
-            attempts += 1
+        while len(tried) < MAX_INTERCEPT_TIMES:
+            t_cut = _best_untried(times, scores, tried)
+            if t_cut is None:
+                break
+            tried.append(t_cut)
             cut = self.solve_cut_state(request.prediction, t_cut, request.start_q)
             if cut is None:
                 message = "no arm configuration puts the blade on the fruit's path"
@@ -93,66 +138,90 @@ class InterceptPlanner:
             start = t_cut - approach_s
             if start < request.earliest_start_s:
                 message = "too little time left to swing"
+                too_soon = (np.abs(times - t_cut) < SIMILAR_SWING_WINDOW_S) & (
+                    times < request.earliest_start_s + 0.8 * approach_s)
+                times, scores = times[~too_soon], scores[~too_soon]
                 continue
             return SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=True,
                              solve_time_s=time.perf_counter() - started, plan_time_s=request.plan_time_s,
                              trajectory=trajectory, start_time_s=start, end_time_s=start + duration_s,
                              predicted_cut_time_s=t_cut, predicted_cut_point_W=cut.point_W,
-                             predicted_blade_speed_mps=cut.blade_speed_mps, attempts=attempts,
+                             predicted_blade_speed_mps=cut.blade_speed_mps, attempts=len(tried),
                              message="ok")
         return SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=False,
                          solve_time_s=time.perf_counter() - started, plan_time_s=request.plan_time_s,
-                         attempts=attempts, message=message)
+                         attempts=len(tried), message=message)
 
     def build_swing(self, start_q: np.ndarray, cut: CutState) -> tuple[object, float, float] | None:
         """A joint trajectory (local time 0 = swing start) through ``cut``: (trajectory, t_cut, duration)."""
         raise NotImplementedError
 
     # ----------------------------------------------------------------------------------------------
-    def candidate_cut_times(self, request: PlanRequest) -> list[float]:
-        """Cut times (s) along the predicted path, best first: nearest the blade's sweet spot at home."""
+    def score_cut_times(self, request: PlanRequest) -> tuple[np.ndarray, np.ndarray]:
+        """Cut times (s, every 10 ms along the predicted path) and their scores (lower is better).
+
+        The score is the fruit's distance (m) from the blade's sweet spot at home, distances along the
+        blade counting 0.4 times, plus a penalty where the fruit is too slow for a swing within the limits
+        to cut it. Times with scores above ``MAX_SCORE_M`` are out of reach and left out.
+        """
         earliest = request.earliest_start_s + 0.2
-        latest = request.latest_cut_s
-        if latest <= earliest:
-            return []
-        times = np.arange(earliest, latest, 0.01)
+        times = np.arange(earliest, request.latest_cut_s, 0.01)
+        if len(times) == 0:
+            return times, times
         points = request.prediction.position_at(times)
         offset = points - self._sweet_spot_W
         along = offset @ self._blade_axis_home_W
         across = offset - np.outer(along, self._blade_axis_home_W)
         score = np.sqrt(np.sum(across**2, axis=1) + (0.4 * along) ** 2)
-        chosen: list[float] = []
-        for index in np.argsort(score):
-            if score[index] > 0.9 or len(chosen) >= MAX_INTERCEPT_TIMES:
-                break
-            if all(abs(times[index] - t) >= 0.04 for t in chosen):
-                chosen.append(float(times[index]))
-        return chosen
+        # Prefer moments when the fruit is fast enough that a swing within the limits can cut it.
+        fruit_speed = np.linalg.norm(request.prediction.velocity_at(times), axis=1)
+        potential = np.hypot(fruit_speed, TYPICAL_BLADE_SPEED_MPS)
+        shortfall = np.maximum(0.0, SPEED_MARGIN * self._typical_required_speed - potential)
+        score = score + SPEED_SHORTFALL_PENALTY * shortfall
+        keep = score <= MAX_SCORE_M
+        return times[keep], score[keep]
 
-    def solve_cut_state(self, prediction: FruitPrediction, t_cut: float,
-                        start_q: np.ndarray) -> CutState | None:
-        """The cut state at ``t_cut``, or None when no configuration puts the blade on the fruit."""
-        ninja = self.ninja
-        p_cut = prediction.position_at(t_cut)
-        v_fruit = prediction.velocity_at(t_cut)
-        p_start = ninja.katana_pose(start_q).translation()
+    def swing_directions(self, p_cut: np.ndarray, v_fruit: np.ndarray, start_q: np.ndarray) -> list[np.ndarray]:
+        """Directions (unit, W) to try moving the blade through the fruit, best first.
+
+        Against a falling fruit the blade swings up: the relative speed is then the blade's plus the
+        fruit's, and the shoulder and elbow pitch joints (the iiwa's strongest) do the work. Otherwise,
+        and as a fallback, the paper's flat slope: from the katana towards the fruit, x dropped.
+        """
+        p_start = self.ninja.katana_pose(start_q).translation()
         flat = np.array([0.0, p_cut[1] - p_start[1], p_cut[2] - p_start[2]])
         if np.linalg.norm(flat) < 0.05:
             flat = np.array([0.0, np.sign(p_cut[1]) or 1.0, 0.0])
-        direction = flat / np.linalg.norm(flat)
-        speed_goal = self.config.target_blade_speed_mps
-        guess = start_q
-        cut = None
-        for _ in range(2):
-            relative = speed_goal * direction - v_fruit
-            q = self._solve_cut_ik(p_cut, relative / np.linalg.norm(relative), start_q, guess)
-            if q is None:
-                return cut
-            cut = self._cut_velocity(q, p_cut, v_fruit, direction, t_cut)
-            if cut.edge_angle_deg <= self.requirement.max_edge_angle_deg - 15.0:
-                return cut
-            speed_goal, guess = cut.blade_speed_mps, q
-        return cut
+        flat = flat / np.linalg.norm(flat)
+        up = np.array([0.0, 0.0, 1.0])
+        return [flat, up] if v_fruit[2] < -0.5 else [flat, -up]
+
+    def solve_cut_state(self, prediction: FruitPrediction, t_cut: float,
+                        start_q: np.ndarray) -> CutState | None:
+        """The cut state at ``t_cut`` that cuts, or the best attempt, or None when nothing reaches."""
+        p_cut = prediction.position_at(t_cut)
+        v_fruit = prediction.velocity_at(t_cut)
+        best = None
+        for direction in self.swing_directions(p_cut, v_fruit, start_q):
+            speed_guess = ASSUMED_BLADE_SPEED_MPS
+            guess = start_q
+            for _ in range(2):
+                relative = speed_guess * direction - v_fruit
+                q = self._solve_cut_ik(p_cut, relative / np.linalg.norm(relative), start_q, guess)
+                if q is None:
+                    break
+                cut = self._cut_velocity(q, p_cut, v_fruit, direction, t_cut)
+                if cut is None:
+                    break
+                if best is None or cut.normal_speed_mps - cut.required_normal_speed_mps > (
+                        best.normal_speed_mps - best.required_normal_speed_mps):
+                    best = cut
+                if cut.edge_angle_deg <= self.requirement.max_edge_angle_deg - EDGE_ANGLE_MARGIN_DEG:
+                    if cut.normal_speed_mps >= cut.required_normal_speed_mps:
+                        return cut
+                    break
+                speed_guess, guess = cut.blade_speed_mps, q
+        return best
 
     def _solve_cut_ik(self, p_cut: np.ndarray, edge_direction_W: np.ndarray, start_q: np.ndarray,
                       guess: np.ndarray) -> np.ndarray | None:
@@ -164,21 +233,34 @@ class InterceptPlanner:
         ik.AddPositionConstraint(ninja.world_frame, p_cut, ninja.katana_frame,
                                  [-0.003, BLADE_REGION_Y_K[0], -0.01], [0.003, BLADE_REGION_Y_K[1], 0.01])
         ik.AddAngleBetweenVectorsConstraint(ninja.katana_frame, [1.0, 0.0, 0.0], ninja.world_frame,
-                                            edge_direction_W, 0.0, np.radians(8.0))
-        prog.AddQuadraticErrorCost(np.diag(1.0 / ninja.v_max), start_q, q)
+                                            edge_direction_W, 0.0, np.radians(EDGE_CONE_DEG))
+        # The swing's duration grows with the largest joint travel over its speed limit: minimise that
+        # (an L∞ norm through a slack) and, lightly, the weighted travel of all joints.
+        travel_time = prog.NewContinuousVariables(1, "travel_time")[0]
+        inverse_speed = 1.0 / ninja.v_max
+        prog.AddLinearConstraint(np.hstack([np.diag(inverse_speed), -np.ones((7, 1))]),
+                                 np.full(7, -np.inf), inverse_speed * start_q, np.concatenate([q, [travel_time]]))
+        prog.AddLinearConstraint(np.hstack([-np.diag(inverse_speed), -np.ones((7, 1))]),
+                                 np.full(7, -np.inf), -inverse_speed * start_q, np.concatenate([q, [travel_time]]))
+        prog.AddLinearCost([TRAVEL_TIME_WEIGHT], 0.0, [travel_time])
+        prog.AddQuadraticErrorCost(np.diag(inverse_speed**2), start_q, q)
         for initial in (guess, ninja.home_q, 0.5 * (ninja.q_lower + ninja.q_upper)):
-            result = self._snopt.Solve(prog, np.clip(initial, ninja.q_lower, ninja.q_upper), None)
+            initial = np.clip(initial, ninja.q_lower, ninja.q_upper)
+            prog.SetInitialGuess(q, initial)
+            prog.SetInitialGuess(travel_time, float(np.max(np.abs(initial - start_q) * inverse_speed)))
+            result = self._snopt.Solve(prog, None, None)
             if result.is_success():
                 return result.GetSolution(q)
         return None
 
     def _cut_velocity(self, q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, direction: np.ndarray,
-                      t_cut: float) -> CutState:
-        """Joint velocity moving the blade point at the fruit along ``direction`` as fast as allowed.
+                      t_cut: float) -> CutState | None:
+        """Joint velocity moving the blade point at the fruit along ``direction``, fast enough to cut.
 
-        The blade may turn about its own normal (that keeps it edge-first) but not about the other two
-        axes; among such joint velocities the one with the least limit-weighted norm is taken, then
-        scaled to the goal speed or the velocity limits, whichever is lower.
+        A small linear programme finds the fastest such joint velocity within the velocity limits, the
+        blade turning out of its plane by at most ``MAX_BLADE_TILT_RATE`` (rad/s, so that it stays edge
+        first through the cut); it is then scaled down to the speed the cut needs (with margin) or the
+        goal speed, whichever is higher. None when the blade cannot move that way at all.
         """
         ninja = self.ninja
         X_WK = ninja.katana_pose(q)
@@ -186,22 +268,29 @@ class InterceptPlanner:
         p_KC = np.array([0.0, p_KF[1], 0.0])
         jacobian = ninja.point_jacobian(q, p_KC)
         R_WK = X_WK.rotation().matrix()
-        rows = np.vstack([(R_WK.T @ jacobian[:3])[:2], jacobian[3:]])
-        target = np.concatenate([[0.0, 0.0], direction])
-        weight = np.diag(self.v_limit**2)
-        qdot_unit = weight @ rows.T @ np.linalg.solve(rows @ weight @ rows.T, target)
+        tilt_rows = (R_WK.T @ jacobian[:3])[:2]
+        n = ninja.num_joints
+        result = linprog(
+            c=np.concatenate([np.zeros(n), [-1.0]]),
+            A_ub=np.vstack([np.hstack([tilt_rows, np.zeros((2, 1))]), np.hstack([-tilt_rows, np.zeros((2, 1))])]),
+            b_ub=np.full(4, MAX_BLADE_TILT_RATE),
+            A_eq=np.hstack([jacobian[3:], -direction[:, None]]), b_eq=np.zeros(3),
+            bounds=[(-v, v) for v in self.v_limit] + [(0.0, None)], method="highs")
+        if result.status != 0 or result.x[-1] < 1e-3:
+            return None
+        fastest, qdot_fastest = float(result.x[-1]), result.x[:n]
         edge_W = R_WK[:, 0]
         required = self.requirement.min_normal_speed_mps(ninja.effective_mass(q, p_KC, edge_W))
         # v_n(s) = s·(d·x_K) − v_fruit·x_K: the blade speed s that gives the margin over the needed v_n.
         along = float(direction @ edge_W)
         needed = (SPEED_MARGIN * required + float(v_fruit @ edge_W)) / along if along > 1e-3 else np.inf
-        fastest = float(np.min(self.v_limit / np.abs(qdot_unit)))
         speed = min(max(self.config.target_blade_speed_mps, needed), fastest)
-        blade_velocity = jacobian[3:] @ (speed * qdot_unit)
+        qdot = qdot_fastest * (speed / fastest)
+        blade_velocity = jacobian[3:] @ qdot
         relative = blade_velocity - v_fruit
         normal_speed = float(relative @ edge_W)
         cosine = normal_speed / max(np.linalg.norm(relative), 1e-9)
-        return CutState(time_s=t_cut, point_W=p_cut, q=q, qdot=speed * qdot_unit, p_KC=p_KC,
+        return CutState(time_s=t_cut, point_W=p_cut, q=q, qdot=qdot, p_KC=p_KC,
                         blade_speed_mps=float(np.linalg.norm(blade_velocity)), normal_speed_mps=normal_speed,
                         required_normal_speed_mps=required,
                         edge_angle_deg=float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))))
@@ -244,23 +333,57 @@ def hermite_approach_time(start_q: np.ndarray, cut_q: np.ndarray, cut_qdot: np.n
     return float(durations[np.argmax(ok), 0, 0])
 
 
+def backswing_times(start_q: np.ndarray, cut_q: np.ndarray, cut_qdot: np.ndarray, v_limit: np.ndarray,
+                    a_limit: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """A two-part approach: rest to rest into a backswing pose, then constant acceleration into the cut.
+
+    Returns the durations (s) of the two parts and the backswing configuration (rad): from there a
+    uniform acceleration reaches ``cut_qdot`` exactly at ``cut_q``.
+    """
+    accelerate = max(0.05, float(np.max(np.abs(cut_qdot) / a_limit)))
+    backswing_q = cut_q - 0.5 * accelerate * cut_qdot
+    travel = np.abs(backswing_q - start_q)
+    # A rest-to-rest cubic peaks at 1.5·Δ/T in speed and 6·Δ/T² in acceleration.
+    reposition = max(0.1, float(np.max(1.5 * travel / v_limit)), float(np.max(np.sqrt(6.0 * travel / a_limit))))
+    return reposition, accelerate, backswing_q
+
+
 class HermiteInterceptPlanner(InterceptPlanner):
-    """``ik``: inverse kinematics for the cut state, then a cubic Hermite swing through it."""
+    """``ik``: inverse kinematics for the cut state, then a cubic Hermite swing through it.
+
+    The approach is either one cubic from rest into the cut state, or a backswing (reposition, then
+    accelerate uniformly into the cut), whichever is quicker within the velocity and acceleration limits.
+    """
 
     name = "ik"
 
     def build_swing(self, start_q: np.ndarray, cut: CutState) -> tuple[object, float, float] | None:
-        approach = hermite_approach_time(start_q, cut.q, cut.qdot, self.v_limit, self.a_limit)
-        if approach is None:
-            return None
+        direct = hermite_approach_time(start_q, cut.q, cut.qdot, self.v_limit, self.a_limit)
+        reposition, accelerate, backswing_q = backswing_times(start_q, cut.q, cut.qdot, self.v_limit,
+                                                              self.a_limit)
         follow, end_q = self.follow_through(cut)
         for _ in range(4):
-            breaks = [0.0, approach, approach + follow]
-            trajectory = PiecewisePolynomial.CubicHermite(
-                breaks, np.column_stack([start_q, cut.q, end_q]),
-                np.column_stack([np.zeros(7), cut.qdot, np.zeros(7)]))
+            if direct is not None and direct <= reposition + accelerate:
+                breaks = [0.0, direct, direct + follow]
+                knots, rates = [start_q, cut.q, end_q], [np.zeros(7), cut.qdot, np.zeros(7)]
+            else:
+                breaks = [0.0, reposition, reposition + accelerate, reposition + accelerate + follow]
+                knots = [start_q, backswing_q, cut.q, end_q]
+                rates = [np.zeros(7), np.zeros(7), cut.qdot, np.zeros(7)]
+            trajectory = PiecewisePolynomial.CubicHermite(breaks, np.column_stack(knots), np.column_stack(rates))
             if self.within_limits(trajectory, breaks[-1]):
-                return trajectory, approach, breaks[-1]
-            approach, follow = approach * 1.25, follow * 1.25
+                return trajectory, breaks[-2], breaks[-1]
+            direct = None if direct is None else direct * 1.25
+            reposition, follow = reposition * 1.25, follow * 1.25
             end_q = cut.q + 0.5 * follow * cut.qdot
         return None
+
+
+def _best_untried(times: np.ndarray, scores: np.ndarray, tried: list[float]) -> float | None:
+    """The best-scoring time not within ``MIN_CUT_TIME_SPACING_S`` of one already tried."""
+    allowed = np.ones(len(times), dtype=bool)
+    for t in tried:
+        allowed &= np.abs(times - t) >= MIN_CUT_TIME_SPACING_S
+    if not np.any(allowed):
+        return None
+    return float(times[allowed][np.argmin(scores[allowed])])

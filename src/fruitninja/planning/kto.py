@@ -14,10 +14,16 @@ from pydrake.planning import KinematicTrajectoryOptimization
 from pydrake.solvers import Binding, LinearConstraint, LinearEqualityConstraint
 from pydrake.trajectories import BsplineTrajectory, PiecewisePolynomial
 
-from fruitninja.planning.intercept import CutState, InterceptPlanner, hermite_approach_time
+from fruitninja.planning.intercept import CutState, InterceptPlanner, backswing_times, hermite_approach_time
 
 CONTROL_POINTS = 10
 SPLINE_ORDER = 4
+
+CUT_AT_NORMALISED_TIME = 0.7
+"""Where along the spline (0–1) the cut state is pinned; the rest leaves the uniform knots room to stop."""
+
+VELOCITY_BOUND_FRACTION = 0.95
+"""The spline's joint speeds stay within this fraction of the limits (the cut itself uses less)."""
 
 
 class KtoInterceptPlanner(InterceptPlanner):
@@ -26,13 +32,12 @@ class KtoInterceptPlanner(InterceptPlanner):
     name = "kto"
 
     def build_swing(self, start_q: np.ndarray, cut: CutState) -> tuple[object, float, float] | None:
-        approach = hermite_approach_time(start_q, cut.q, cut.qdot, self.v_limit, self.a_limit)
-        if approach is None:
-            return None
-        follow, end_q = self.follow_through(cut)
-        s_cut = approach / (approach + follow)
+        direct = hermite_approach_time(start_q, cut.q, cut.qdot, self.v_limit, self.a_limit)
+        reposition, accelerate, _ = backswing_times(start_q, cut.q, cut.qdot, self.v_limit, self.a_limit)
+        approach_guess = min(direct if direct is not None else np.inf, reposition + accelerate)
+        s_cut = CUT_AT_NORMALISED_TIME
         for acceleration_scale in (1.0, 0.7, 0.5):
-            solved = self._optimise(start_q, cut, end_q, s_cut, approach + follow, acceleration_scale)
+            solved = self._optimise(start_q, cut, s_cut, approach_guess / s_cut, acceleration_scale)
             if solved is None:
                 continue
             trajectory, duration = solved
@@ -40,7 +45,7 @@ class KtoInterceptPlanner(InterceptPlanner):
                 return trajectory, s_cut * duration, duration
         return None
 
-    def _optimise(self, start_q: np.ndarray, cut: CutState, end_q: np.ndarray, s_cut: float,
+    def _optimise(self, start_q: np.ndarray, cut: CutState, s_cut: float,
                   duration_guess: float, acceleration_scale: float) -> tuple[BsplineTrajectory, float] | None:
         ninja = self.ninja
         trajopt = KinematicTrajectoryOptimization(ninja.num_joints, CONTROL_POINTS, SPLINE_ORDER)
@@ -48,7 +53,7 @@ class KtoInterceptPlanner(InterceptPlanner):
         trajopt.AddDurationCost(1.0)
         trajopt.AddDurationConstraint(0.1, 3.0)
         trajopt.AddPositionBounds(ninja.q_lower + 0.02, ninja.q_upper - 0.02)
-        trajopt.AddVelocityBounds(-self.v_limit, self.v_limit)
+        trajopt.AddVelocityBounds(-VELOCITY_BOUND_FRACTION * ninja.v_max, VELOCITY_BOUND_FRACTION * ninja.v_max)
         trajopt.AddAccelerationBounds(-acceleration_scale * self.a_limit, acceleration_scale * self.a_limit)
         trajopt.AddPathPositionConstraint(start_q, start_q, 0.0)
         trajopt.AddPathVelocityConstraint(np.zeros(7), np.zeros(7), 0.0)
@@ -57,7 +62,7 @@ class KtoInterceptPlanner(InterceptPlanner):
         pinned = LinearEqualityConstraint(np.eye(7), cut.qdot)
         trajopt.AddVelocityConstraintAtNormalizedTime(Binding[LinearConstraint](pinned, trajopt.qdot()), s_cut)
 
-        guess = _hermite_guess(trajopt, start_q, cut, end_q, s_cut, duration_guess / acceleration_scale)
+        guess = _hermite_guess(trajopt, start_q, cut, s_cut, duration_guess / acceleration_scale)
         trajopt.SetInitialGuess(guess)
         result = self._snopt.Solve(prog, None, None)
         if not result.is_success():
@@ -66,8 +71,10 @@ class KtoInterceptPlanner(InterceptPlanner):
         return trajectory, float(trajectory.end_time())
 
 
-def _hermite_guess(trajopt, start_q, cut: CutState, end_q, s_cut: float, duration: float) -> BsplineTrajectory:
-    """A B-spline close to the Hermite swing, for SNOPT's initial guess."""
+def _hermite_guess(trajopt: KinematicTrajectoryOptimization, start_q: np.ndarray, cut: CutState, s_cut: float,
+                   duration: float) -> BsplineTrajectory:
+    """A B-spline close to a Hermite swing (cut at ``s_cut`` of ``duration``), for SNOPT's initial guess."""
+    end_q = cut.q + 0.5 * (1.0 - s_cut) * duration * cut.qdot
     hermite = PiecewisePolynomial.CubicHermite(
         [0.0, s_cut * duration, duration], np.column_stack([start_q, cut.q, end_q]),
         np.column_stack([np.zeros(7), cut.qdot, np.zeros(7)]))

@@ -1,0 +1,73 @@
+"""Render camera images of fruit placed by hand: for the benchmark, the tests and flight replays.
+
+``FruitCamera`` builds the dojo (arm at home, katana, ``count`` fruit) with the scenario's camera and
+renders colour and depth for any fruit centres in W (m); fruit not placed are parked out of view.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+
+from fruitninja.models import HOME_Q
+from fruitninja.perception.camera import Intrinsics, add_rgbd_camera, camera_pose_W
+from fruitninja.scenario import Scenario
+from fruitninja.world import build_dojo, set_fruit_state
+
+PARKED_W = np.array([0.0, 0.0, -500.0])
+"""Where unplaced fruit wait (m, W): far beyond the depth range, so they render as nothing."""
+
+
+class FruitCamera:
+    """The scenario's camera over a static dojo with up to ``count`` fruit."""
+
+    def __init__(self, scenario: Scenario, count: int):
+        self.scenario = copy.deepcopy(scenario)
+        self.scenario.fruit.count = count
+        builder = DiagramBuilder()
+        self.dojo = build_dojo(builder, self.scenario)
+        self.sensor = add_rgbd_camera(builder, self.dojo.scene_graph, self.scenario.camera)
+        self.diagram = builder.Build()
+        self.context = self.diagram.CreateDefaultContext()
+        self._plant_context = self.dojo.plant.GetMyMutableContextFromRoot(self.context)
+        self._sensor_context = self.sensor.GetMyContextFromRoot(self.context)
+        self.dojo.plant.SetPositions(self._plant_context, self.dojo.arm, np.asarray(HOME_Q))
+        self.intrinsics = Intrinsics.from_config(self.scenario.camera)
+        self.X_WC = camera_pose_W(self.scenario.camera)
+
+    def set_arm(self, q: np.ndarray) -> None:
+        """Put the arm at joint positions ``q`` (rad)."""
+        self.dojo.plant.SetPositions(self._plant_context, self.dojo.arm, np.asarray(q, float))
+
+    def place(self, centres_W: np.ndarray, rotations: list[RotationMatrix] | None = None,
+              halves_apart_m: float = 0.0) -> None:
+        """Put fruit ``i`` at ``centres_W[i]`` (m); the rest out of view. ``halves_apart_m`` > 0 moves the
+        two halves of every placed fruit that far apart along its half-a axis (a cut fruit)."""
+        centres_W = np.asarray(centres_W, float).reshape(-1, 3)
+        plant = self.dojo.plant
+        for index, fruit in enumerate(self.dojo.fruits):
+            if index < len(centres_W):
+                R = rotations[index] if rotations is not None else RotationMatrix()
+                set_fruit_state(plant, self._plant_context, fruit, centres_W[index], np.zeros(3), R)
+                if halves_apart_m > 0.0:
+                    axis = R.col(2)
+                    plant.SetFreeBodyPose(self._plant_context, fruit.half_a,
+                                          RigidTransform(R, centres_W[index] + 0.5 * halves_apart_m * axis))
+                    X_b = plant.GetFreeBodyPose(self._plant_context, fruit.half_b)
+                    plant.SetFreeBodyPose(self._plant_context, fruit.half_b, RigidTransform(
+                        X_b.rotation(), centres_W[index] - 0.5 * halves_apart_m * axis))
+            else:
+                set_fruit_state(plant, self._plant_context, fruit, PARKED_W + [3.0 * index, 0, 0], np.zeros(3))
+
+    def render(self, time_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (H, W, 3) uint8 and depth (H, W) float32 in m (inf: nothing seen)."""
+        if time_s is not None:
+            self.context.SetTime(time_s)
+        else:  # a new time invalidates the cached images even when only the poses changed
+            self.context.SetTime(self.context.get_time() + 1e-6)
+        color = self.sensor.color_image_output_port().Eval(self._sensor_context)
+        depth = self.sensor.depth_image_32F_output_port().Eval(self._sensor_context)
+        return np.array(color.data)[:, :, :3], np.array(depth.data)[:, :, 0]
