@@ -1,4 +1,4 @@
-"""The solver study's summary (``summary.json``) and report (``report.md``), from its ``results.jsonl`` records.
+"""The solver study's ``summary.json`` and ``report.md``, from its ``results.jsonl`` records.
 
 A record is one trial × solver (see ``fruitninja.bench.solvers.run_pair``). Rates are fractions in [0, 1]
 over the trials that ran (``errors`` counts the ones that raised); times in s, speeds in m/s.
@@ -28,8 +28,8 @@ PAPER_TABLE = {
 
 SUMMARY_KEYS = ("trials", "errors", "solver_success_rate", "hit_rate", "slice_rate", "bump_rate",
                 "solve_time_median_s", "solve_time_p95_s", "solve_time_mean_s", "peak_blade_speed_median_mps",
-                "peak_blade_speed_max_mps", "limit_violations", "limit_violations_by_kind", "plans_per_trial_mean",
-                "wall_time_median_s", "failure_reasons")
+                "peak_blade_speed_max_mps", "limit_violations", "limit_violations_by_kind",
+                "plans_per_trial_mean", "wall_time_median_s", "failure_reasons")
 """Keys of each solver's entry in ``summary.json`` (the first ones are fixed by the issue)."""
 
 ISSUE_TARGETS = {"ik": {"solve_time_median_s": 0.020}, "kto": {"solve_time_median_s": 0.050}}
@@ -46,7 +46,8 @@ def latest_records(records: list[dict], solvers: list[str], trials: int) -> dict
         if key in chosen and chosen[key].get("status") == "ok" and record.get("status") != "ok":
             continue
         chosen[key] = record
-    return {solver: [chosen[(solver, t)] for t in range(trials) if (solver, t) in chosen] for solver in solvers}
+    return {solver: [chosen[(solver, t)] for t in range(trials) if (solver, t) in chosen]
+            for solver in solvers}
 
 
 def summarize_solver(records: list[dict]) -> dict:
@@ -127,7 +128,8 @@ def render_report(summary: dict, plots: dict[str, str], command: str, partial_no
         "",
         f"`{command}`",
         "",
-        f"{study['trials_requested']} trials, seeds {study['seed']}…{study['seed'] + study['trials_requested'] - 1}"
+        f"{study['trials_requested']} trials, seeds {study['seed']}…"
+        f"{study['seed'] + study['trials_requested'] - 1}"
         f" (trial i = seed {study['seed']} + i, the same fruit for every solver); the planner is handed "
         + ("the camera's perception." if study["perception"] else "the true fruit state, as in the paper."),
         "Hit = any blade contact (the paper's measure); sliced = a real cut (edge first, fast enough).",
@@ -141,21 +143,25 @@ def render_report(summary: dict, plots: dict[str, str], command: str, partial_no
               "| peak blade speed (median) | limit violations | errors |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for name, s in solvers.items():
-        peak = "–" if s["peak_blade_speed_median_mps"] is None else f"{s['peak_blade_speed_median_mps']:.2f} m/s"
+        peak = s["peak_blade_speed_median_mps"]
+        peak_text = "–" if peak is None else f"{peak:.2f} m/s"
         lines.append(f"| {name} | {s['trials']} | {_pct(s['solver_success_rate'])} | {_pct(s['hit_rate'])} | "
-                     f"{_pct(s['slice_rate'])} | {_ms(s['solve_time_median_s'])} | {_ms(s['solve_time_p95_s'])} | "
-                     f"{peak} | {s['limit_violations']} | {s['errors']} |")
+                     f"{_pct(s['slice_rate'])} | {_ms(s['solve_time_median_s'])} | "
+                     f"{_ms(s['solve_time_p95_s'])} | {peak_text} | {s['limit_violations']} | "
+                     f"{s['errors']} |")
 
     lines += ["", "## Side by side with the paper", "",
               "Ours ÷ the paper's planner, on the same fruit in this study, and ÷ the paper's own numbers "
-              "(§IV.4; the notebook rerun for solve times). Higher is better for the rates, lower for the times.",
+              "(§IV.4; the notebook rerun for solve times). Higher is better for the rates, lower for the "
+              "times.",
               ""]
     for family in ("ik", "kto"):
         paper_name = f"paper-{family}"
         reference = PAPER_TABLE[family]
         columns = list(reference)
         header = (f"| {family.upper()} | " + " | ".join(columns)
-                  + f" | {paper_name} (here) | {family} (here) | {family} ÷ {paper_name} | {family} ÷ paper |")
+                  + f" | {paper_name} (here) | {family} (here) | {family} ÷ {paper_name} "
+                  f"| {family} ÷ paper |")
         lines += [header, "|---" * (len(columns) + 5) + "|"]
         ours = solvers.get(family, {})
         theirs = solvers.get(paper_name, {})
@@ -169,10 +175,12 @@ def render_report(summary: dict, plots: dict[str, str], command: str, partial_no
             cells = [_fmt(key, v) for v in published]
             lines.append(f"| {label} | " + " | ".join(cells)
                          + f" | {_fmt(key, theirs.get(key))} | {_fmt(key, ours.get(key))} | "
-                         f"{_ratio(ours.get(key), theirs.get(key))} | {_ratio(ours.get(key), best_published)} |")
+                         f"{_ratio(ours.get(key), theirs.get(key))} | "
+                         f"{_ratio(ours.get(key), best_published)} |")
         lines.append("")
 
-    lines += ["## Why plans failed", "", "| solver | reason (last plan of the trial) | trials |", "|---|---|---|"]
+    lines += ["## Why plans failed", "", "| solver | reason (last plan of the trial) | trials |",
+              "|---|---|---|"]
     any_reason = False
     for name, s in solvers.items():
         for reason, count in (s.get("failure_reasons") or {}).items():

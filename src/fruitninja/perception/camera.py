@@ -32,6 +32,12 @@ BACKGROUND_RGB = (0.8, 0.9, 1.0)
 """Sky colour behind the dojo (0–1): pale, so it never passes the fruit's saturation threshold."""
 
 
+PRINCIPAL_POINT_OFFSET_PX = -0.5
+"""Calibration of Drake 1.51's VTK camera: the ray through pixel (u, v) meets the image plane at
+((u − cx − offset)/fx, ...) with (cx, cy) from ``CameraInfo``. Measured on rendered spheres (without it,
+centres come out half a pixel off, 4 mm at 4 m); like calibrating a real camera's principal point."""
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics of an image: focal lengths and principal point in pixels, size in pixels."""
@@ -45,10 +51,11 @@ class Intrinsics:
 
     @staticmethod
     def from_config(config: CameraConfig) -> Intrinsics:
-        """The intrinsics Drake's ``CameraInfo(width, height, fov_y)`` gives for ``config``."""
+        """The intrinsics of the images the configured camera renders (calibrated, see
+        ``PRINCIPAL_POINT_OFFSET_PX``)."""
         info = camera_info(config)
         return Intrinsics(info.width(), info.height(), info.focal_x(), info.focal_y(),
-                          info.center_x(), info.center_y())
+                          info.center_x() + PRINCIPAL_POINT_OFFSET_PX, info.center_y() + PRINCIPAL_POINT_OFFSET_PX)
 
 
 def camera_info(config: CameraConfig) -> CameraInfo:

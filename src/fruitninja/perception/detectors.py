@@ -1,8 +1,10 @@
 """Fruit detectors: from one RGB-D image to fruit centres in W.
 
 A detector is called as ``detector(rgb, depth, intrinsics, X_WC) -> list[Detection]`` with ``rgb`` an
-(H, W, 3) uint8 image, ``depth`` an (H, W) float32 image in metres along the optical axis (inf where
+(H, W, 3 or 4) uint8 image, ``depth`` an (H, W) float32 image in metres along the optical axis (inf where
 nothing is seen), the camera's ``Intrinsics`` and its pose ``X_WC`` in W. Two methods:
+
+The colour image may be RGB or RGBA (what Drake renders).
 
 * ``paper`` (§III.5–III.6 of the paper): one RGB window per fruit colour; x, y of the centre are the
   mean of the window's points, z is the height of the point with the largest depth (on a sphere seen
@@ -103,8 +105,9 @@ class SphereDetector:
     def fruit_mask(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """Boolean (H, W) mask of pixels that may be fruit: saturated, lit, finite depth, not the arm,
         and not on the far side of a depth jump (where one fruit hides part of another)."""
+        rgb = np.ascontiguousarray(rgb)
         rgb = rgb if rgb.shape[2] == 3 else cv2.cvtColor(rgb, cv2.COLOR_RGBA2RGB)
-        hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV)
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         mask = cv2.inRange(hsv, (0, 255.0 * self.config.min_saturation, 255.0 * self.config.min_value),
                            (180, 255, 255))
         for robot_hue in self._robot_hues:  # one pass per paint colour of the arm (one by default)

@@ -63,11 +63,12 @@ class FruitCamera:
                 set_fruit_state(plant, self._plant_context, fruit, PARKED_W + [3.0 * index, 0, 0], np.zeros(3))
 
     def render(self, time_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Colour (H, W, 3) uint8 and depth (H, W) float32 in m (inf: nothing seen)."""
+        """Colour (H, W, 4) RGBA uint8 (as Drake renders it) and depth (H, W) float32 in m (inf: nothing
+        seen)."""
         if time_s is not None:
             self.context.SetTime(time_s)
         else:  # a new time invalidates the cached images even when only the poses changed
             self.context.SetTime(self.context.get_time() + 1e-6)
         color = self.sensor.color_image_output_port().Eval(self._sensor_context)
         depth = self.sensor.depth_image_32F_output_port().Eval(self._sensor_context)
-        return np.array(color.data)[:, :, :3], np.array(depth.data)[:, :, 0]
+        return np.array(color.data), np.array(depth.data)[:, :, 0]

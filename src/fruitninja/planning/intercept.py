@@ -207,7 +207,8 @@ class InterceptPlanner:
             guess = start_q
             for _ in range(2):
                 relative = speed_guess * direction - v_fruit
-                q = self._solve_cut_ik(p_cut, relative / np.linalg.norm(relative), start_q, guess)
+                q = self._solve_cut_ik(p_cut, prediction.radius_m, relative / np.linalg.norm(relative),
+                                       start_q, guess)
                 if q is None:
                     break
                 cut = self._cut_velocity(q, p_cut, v_fruit, direction, t_cut)
@@ -223,15 +224,22 @@ class InterceptPlanner:
                 speed_guess, guess = cut.blade_speed_mps, q
         return best
 
-    def _solve_cut_ik(self, p_cut: np.ndarray, edge_direction_W: np.ndarray, start_q: np.ndarray,
-                      guess: np.ndarray) -> np.ndarray | None:
+    def _solve_cut_ik(self, p_cut: np.ndarray, radius_m: float, edge_direction_W: np.ndarray,
+                      start_q: np.ndarray, guess: np.ndarray) -> np.ndarray | None:
+        """A configuration with the cutting edge touching the fruit (centre ``p_cut``, radius ``radius_m``)
+        from the side the edge faces, the edge normal near ``edge_direction_W``; None if none is found.
+
+        The cut state is the moment of first contact, where the cutting rule judges the cut.
+        """
         ninja = self.ninja
         ik = InverseKinematics(ninja.plant, with_joint_limits=False)
         q = ik.q()
         prog = ik.get_mutable_prog()
         prog.AddBoundingBoxConstraint(ninja.q_lower + JOINT_LIMIT_MARGIN, ninja.q_upper - JOINT_LIMIT_MARGIN, q)
+        touch_x = ninja.blade.edge_x + radius_m
         ik.AddPositionConstraint(ninja.world_frame, p_cut, ninja.katana_frame,
-                                 [-0.003, BLADE_REGION_Y_K[0], -0.01], [0.003, BLADE_REGION_Y_K[1], 0.01])
+                                 [touch_x - 0.003, BLADE_REGION_Y_K[0], -0.01],
+                                 [touch_x + 0.003, BLADE_REGION_Y_K[1], 0.01])
         ik.AddAngleBetweenVectorsConstraint(ninja.katana_frame, [1.0, 0.0, 0.0], ninja.world_frame,
                                             edge_direction_W, 0.0, np.radians(EDGE_CONE_DEG))
         # The swing's duration grows with the largest joint travel over its speed limit: minimise that
@@ -265,7 +273,7 @@ class InterceptPlanner:
         ninja = self.ninja
         X_WK = ninja.katana_pose(q)
         p_KF = X_WK.inverse().multiply(p_cut)
-        p_KC = np.array([0.0, p_KF[1], 0.0])
+        p_KC = np.array([ninja.blade.edge_x, p_KF[1], 0.0])
         jacobian = ninja.point_jacobian(q, p_KC)
         R_WK = X_WK.rotation().matrix()
         tilt_rows = (R_WK.T @ jacobian[:3])[:2]
