@@ -178,7 +178,7 @@ def test_only_blade_collides():
     inspector = scene_graph.model_inspector()
     (gid,) = inspector.GetAllGeometryIds(Role.kProximity)
     props = inspector.GetProximityProperties(gid)
-    assert props.GetProperty("material", "point_contact_stiffness") == pytest.approx(1e5)
+    assert props.GetProperty("material", "point_contact_stiffness") == pytest.approx(1e7)
     assert props.GetProperty("material", "hunt_crossley_dissipation") == pytest.approx(0.5)
     assert props.GetProperty("material", "coulomb_friction").dynamic_friction() == pytest.approx(0.3)
     box = inspector.GetShape(gid)

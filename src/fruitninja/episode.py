@@ -29,7 +29,7 @@ from fruitninja.planning.registry import make_planner
 from fruitninja.planning.system import SwingPlannerSystem
 from fruitninja.planning.types import CutEvent, SwingPlan
 from fruitninja.scenario import FRUIT_COLORS, Scenario, scenario_as_dict
-from fruitninja.world import add_arm_controller, build_dojo, set_fruit_state
+from fruitninja.world import add_arm_controller, build_dojo, launch_fruit
 
 FOLLOW_THROUGH_RESERVE_S = 0.3
 """Cuts are planned no later than this before the episode ends (s), so the swing can finish."""
@@ -163,7 +163,7 @@ def run(scenario: Scenario) -> EpisodeResult:
     plant_context = dojo.plant.GetMyMutableContextFromRoot(root_context)
     dojo.plant.SetPositions(plant_context, dojo.arm, ninja.home_q)
     for fruit, launch in zip(dojo.fruits, launches, strict=True):
-        set_fruit_state(dojo.plant, plant_context, fruit, *launch.state_at(0.0))
+        launch_fruit(dojo.plant, plant_context, fruit, *launch.state_at(0.0), dt)
 
     monitor = CutMonitor(dojo=dojo, ninja=ninja, requirement=requirement, config=scenario.cutting,
                          time_step_s=dt)
@@ -245,6 +245,10 @@ def atomic_write_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(handle, "w", encoding="utf-8") as stream:
             stream.write(text)
+        # mkstemp makes the file private; give it the permissions a plain open() would have.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)

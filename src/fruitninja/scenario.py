@@ -169,10 +169,53 @@ def load_scenario(filename: str | Path | None = None, text: str | None = None,
         try:
             scenario = yaml_load_typed(schema=Scenario, defaults=scenario, **{kind: str(source)})
         except (RuntimeError, ValueError, TypeError) as error:
+            located = _locate_bad_value(scenario, _read_yaml(kind, source))
+            if located:
+                raise ScenarioError(located) from error
             first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
             raise ScenarioError(f"scenario: {first_line}") from error
     validate(scenario)
     return scenario
+
+
+def _read_yaml(kind: str, source: str | Path) -> object:
+    import yaml
+
+    try:
+        text = Path(source).read_text() if kind == "filename" else str(source)
+        return yaml.safe_load(text)
+    except (OSError, yaml.YAMLError):
+        return None
+
+
+_TYPE_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "a list"}
+
+
+def _locate_bad_value(defaults: object, data: object, prefix: str = "") -> str | None:
+    """Name the first field of ``data`` (parsed YAML) whose value has the wrong type for ``defaults``."""
+    if not isinstance(data, dict):
+        return f"{prefix.rstrip('.') or 'scenario'} must be a mapping, got {data!r}" if prefix else None
+    fields = {f.name: f for f in dataclasses.fields(defaults)}
+    for key, value in data.items():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            return f"{name} is not a scenario field (known here: {', '.join(fields)})"
+        current = getattr(defaults, key)
+        if dataclasses.is_dataclass(current):
+            found = _locate_bad_value(current, value, f"{name}.")
+            if found:
+                return found
+            continue
+        expected = type(current) if current is not None else float
+        if value is None and fields[key].type in (float | None, "float | None"):
+            continue
+        ok = (isinstance(value, bool) if expected is bool else
+              isinstance(value, int) and not isinstance(value, bool) if expected is int else
+              isinstance(value, (int, float)) and not isinstance(value, bool) if expected is float else
+              isinstance(value, expected))
+        if not ok:
+            return f"{name} must be {_TYPE_NAMES.get(expected, expected.__name__)}, got {value!r}"
+    return None
 
 
 def dump_scenario(scenario: Scenario) -> str:

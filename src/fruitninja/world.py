@@ -24,6 +24,7 @@ from pydrake.systems.primitives import Saturation
 
 from fruitninja.models import HOME_Q, add_arm_and_katana, add_package, fruit_half_sdf
 from fruitninja.planning.ninja import NinjaModel
+from fruitninja.planning.types import GRAVITY_W
 from fruitninja.scenario import FRUIT_COLORS, ControllerConfig, Scenario
 
 X_HALF_B = RigidTransform(RotationMatrix.MakeXRotation(np.pi))
@@ -126,6 +127,17 @@ def set_fruit_state(plant: MultibodyPlant, context: Context, fruit: FruitBodies,
     plant.SetFreeBodyPose(context, fruit.half_b, X_WA.multiply(X_HALF_B))
     for body in (fruit.half_a, fruit.half_b):
         plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), v_WF))
+
+
+def launch_fruit(plant: MultibodyPlant, context: Context, fruit: FruitBodies, p_WF: np.ndarray,
+                 v_WF: np.ndarray, time_step_s: float) -> None:
+    """Start a fruit on the continuous ballistic flight through ``p_WF`` (m) with ``v_WF`` (m/s) at t = 0.
+
+    The discrete plant integrates free flight as v⁺ = v + g·h, x⁺ = x + v⁺·h, which puts the fruit
+    ½·g·h·t below the continuous parabola at time t (5 mm after 1 s at h = 1 ms); starting it with
+    v − ½·g·h instead makes every simulated step land exactly on the parabola the launcher solved for.
+    """
+    set_fruit_state(plant, context, fruit, p_WF, np.asarray(v_WF) - 0.5 * GRAVITY_W * time_step_s)
 
 
 @functools.cache

@@ -207,7 +207,7 @@ def katana_composite_inertia() -> tuple[float, np.ndarray, np.ndarray]:
 
 # --- fruit -------------------------------------------------------------------------------------------
 _PROXIMITY = """<drake:proximity_properties>
-          <drake:point_contact_stiffness>1e5</drake:point_contact_stiffness>
+          <drake:point_contact_stiffness>1e6</drake:point_contact_stiffness>
           <drake:hunt_crossley_dissipation>0.5</drake:hunt_crossley_dissipation>
           <drake:mu_dynamic>0.3</drake:mu_dynamic>
           <drake:mu_static>0.3</drake:mu_static>
@@ -238,7 +238,7 @@ def fruit_half_sdf(
     (radius 0.97 r, 2 mm thick) lying on the flat face, so a cut face shows flesh. Its underside sits
     1.9 mm below z = 0: a disc entirely inside the closed mesh would be hidden by the mesh's own flat
     face. Collision: the scaled mesh declared convex, named ``half_collision``, with point-contact
-    stiffness 1e5 N/m, Hunt-Crossley dissipation 0.5 s/m and friction 0.3. Inertial: COM at z = 3r/8,
+    stiffness 1e6 N/m (the blade: 1e7), Hunt-Crossley dissipation 0.5 s/m and friction 0.3. Inertial: COM at z = 3r/8,
     Ixx = Iyy = 83/320 m r^2, Izz = 2/5 m r^2 about the COM.
 
     Load with ``parser.AddModelsFromString(text, "sdf")`` after :func:`add_package` (the mesh URI is

@@ -29,6 +29,9 @@ ACCELERATION_LIMITS = np.array([16.0, 16.0, 20.0, 22.0, 26.0, 32.0, 32.0])
 SPEED_MARGIN = 1.25
 """Our planners aim this many times the least normal speed that cuts (covers tracking and prediction error)."""
 
+FOLLOW_THROUGH_LIMIT_MARGIN = 0.04
+"""A follow-through stops this far (rad) inside the position limits."""
+
 JOINT_LIMIT_MARGIN = 0.12
 """Cut configurations keep this far inside the position limits (rad), leaving room to follow through."""
 
@@ -305,8 +308,17 @@ class InterceptPlanner:
 
     # ----------------------------------------------------------------------------------------------
     def follow_through(self, cut: CutState) -> tuple[float, np.ndarray]:
-        """Duration (s) and rest configuration (rad) of a constant deceleration from the cut state."""
-        duration = max(0.1, float(np.max(np.abs(cut.qdot) / self.a_limit)))
+        """Duration (s) and rest configuration (rad) of a uniform deceleration from the cut state.
+
+        As gentle as the acceleration limits ask, but short enough that no joint runs past its position
+        limit (less ``FOLLOW_THROUGH_LIMIT_MARGIN``); the torque check has the last word.
+        """
+        speed = np.abs(cut.qdot)
+        gentle = float(np.max(speed / self.a_limit))
+        room = np.where(cut.qdot > 0, self.ninja.q_upper - cut.q, cut.q - self.ninja.q_lower)
+        room = np.maximum(room - FOLLOW_THROUGH_LIMIT_MARGIN, 1e-3)
+        safe = float(np.min(2.0 * room / np.maximum(speed, 1e-9)))
+        duration = max(min(max(gentle, 0.1), safe), 0.02)
         return duration, cut.q + 0.5 * duration * cut.qdot
 
     def within_limits(self, trajectory, duration_s: float, samples: int = 40) -> bool:
@@ -382,8 +394,7 @@ class HermiteInterceptPlanner(InterceptPlanner):
             if self.within_limits(trajectory, breaks[-1]):
                 return trajectory, breaks[-2], breaks[-1]
             direct = None if direct is None else direct * 1.25
-            reposition, follow = reposition * 1.25, follow * 1.25
-            end_q = cut.q + 0.5 * follow * cut.qdot
+            reposition *= 1.25
         return None
 
 

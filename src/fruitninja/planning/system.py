@@ -150,13 +150,17 @@ class SwingPlannerSystem(LeafSystem):
         plan = self._plan(request)
         latency = self._config.latency_s if self._config.latency_s is not None else plan.solve_time_s
         plan.late = self._config.latency_s is not None and plan.solve_time_s > self._config.latency_s
-        if plan.success and plan.start_time_s < t + latency:
+        ready_too_late = plan.success and plan.start_time_s < t + latency
+        if ready_too_late:
             plan.success = False
             plan.message = f"plan ready at {t + latency:.3f} s, after its swing had to start"
         reference_time = plan.predicted_cut_time_s if plan.success else t
         last_attempt = dict(schedule.last_attempt)
-        last_attempt[request.prediction.fruit_id] = (reference_time,
-                                                     request.prediction.position_at(reference_time))
+        if not ready_too_late:
+            # A plan that came too late is tried again at the next update, with a larger latency guess
+            # (its own solve time is now in the history); any other failure waits for new information.
+            last_attempt[request.prediction.fruit_id] = (reference_time,
+                                                         request.prediction.position_at(reference_time))
         swings = tuple(s for s in schedule.swings if s.start_time_s <= t)
         if not plan.success and pending is not None:
             swings = (*swings, pending)

@@ -1,0 +1,75 @@
+"""Whole episodes: a fixed-seed fruit is sliced with each solver; results, replay and reruns."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+
+import pytest
+
+from fruitninja.episode import run, write_outputs
+from tests.conftest import oracle_scenario
+
+EPISODE_KEYS = {"scenario", "fruits", "plans", "sim_time_s", "wall_time_s"}
+FRUIT_KEYS = {"id", "color", "sliced", "cut_time_s", "blade_speed_mps", "outcome"}
+PLAN_KEYS = {"solver", "success", "solve_time_s"}
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_fixed_seed_episode_slices_its_fruit(solver, tmp_path):
+    result = run(oracle_scenario(f"seed: 1, planner: {{solver: {solver}}}"))
+    (fruit,) = result.fruits
+    assert fruit.outcome == "sliced", [c.summary() for c in fruit.contacts]
+    assert fruit.cut_time_s is not None and 0.3 < fruit.cut_time_s < 3.7
+    assert fruit.blade_speed_mps > 0.0
+    assert result.within_limits, result.limit_violations
+    assert result.plans and result.plans[-1].success and result.plans[-1].solver == solver
+    document = json.loads(write_outputs(result, tmp_path)["json"].read_text())
+    assert EPISODE_KEYS <= document.keys()
+    assert FRUIT_KEYS <= document["fruits"][0].keys() and PLAN_KEYS <= document["plans"][0].keys()
+    assert document["fruits"][0]["sliced"] is True and document["scenario"]["planner"]["solver"] == solver
+    assert document["sim_time_s"] == pytest.approx(4.0)
+
+
+def test_replay_html_is_written_and_holds_the_scene(tmp_path):
+    scenario = oracle_scenario("record_replay: true, sim: {duration_s: 1.0}")
+    written = write_outputs(run(scenario), tmp_path)
+    html = written["html"].read_text()
+    assert html.lstrip().lower().startswith("<!doctype html") or "<html" in html[:2000].lower()
+    # The viewer's commands are embedded as base64 msgpack: the scene's bodies and an animation are there.
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    payload = b"".join(base64.b64decode(blob) for blob in blobs)
+    for name in (b"iiwa_link_7", b"katana", b"fruit0_a", b"fruit0_b", b"animation"):
+        assert name in payload, name
+    assert not list(tmp_path.glob(".*.tmp")), "no temporary files left behind"
+
+
+def test_several_fruit_are_simulated_and_reported():
+    scenario = oracle_scenario("seed: 4, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
+                               " sim: {duration_s: 5.0}")
+    result = run(scenario)
+    assert [f.fruit_id for f in result.fruits] == [0, 1, 2]
+    assert len({f.color for f in result.fruits}) == 3
+    assert {p.fruit_id for p in result.plans} <= {0, 1, 2}
+    assert all(f.outcome in ("sliced", "bumped", "missed") for f in result.fruits)
+    assert sum(f.sliced for f in result.fruits) >= 1
+    assert result.within_limits, result.limit_violations
+
+
+def test_fixed_latency_budget_reruns_bit_identically():
+    scenario_text = "seed: 7, planner: {solver: ik, latency_s: 0.25}"
+    first, second = run(oracle_scenario(scenario_text)), run(oracle_scenario(scenario_text))
+
+    def stable(result):
+        document = result.to_json()
+        for key in ("wall_time_s", "sim_speed"):
+            document.pop(key)
+        for plan in document["plans"]:
+            plan.pop("solve_time_s")
+            plan.pop("late")
+        return json.dumps(document, sort_keys=True)
+
+    assert stable(first) == stable(second)
+    plan = first.plans[0]
+    assert plan.start_time_s >= plan.plan_time_s + 0.25

@@ -1,0 +1,83 @@
+"""Our planners (ik, kto): trajectories within the iiwa 7 limits that put the edge on the fruit in time."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fruitninja.cutting import cut_requirement
+from fruitninja.launcher import sample_launches
+from fruitninja.planning.registry import make_planner
+from fruitninja.planning.system import evaluate_swing
+from fruitninja.planning.types import FruitPrediction, PlanRequest
+from tests.conftest import oracle_scenario
+
+SEEDS = range(6)
+
+
+def _request(ninja, seed: int) -> PlanRequest:
+    scenario = oracle_scenario()
+    p0 = ninja.katana_pose(ninja.home_q).translation()
+    (launch,) = sample_launches(scenario.launch, 1, p0, np.random.default_rng(seed))
+    return PlanRequest(prediction=launch.prediction(scenario.fruit.radius_m), start_q=ninja.home_q,
+                       earliest_start_s=0.1, plan_time_s=0.0, latest_cut_s=3.7)
+
+
+def _planner(ninja, name: str):
+    scenario = oracle_scenario()
+    return make_planner(name, ninja, scenario.planner, cut_requirement(scenario.fruit, scenario.cutting))
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_swing_stays_within_joint_position_and_velocity_limits(ninja, solver):
+    plan_swing = _planner(ninja, solver)
+    for seed in SEEDS:
+        request = _request(ninja, seed)
+        plan = plan_swing(request)
+        assert plan.success, (seed, plan.message)
+        assert plan.start_time_s >= request.earliest_start_s
+        times = np.linspace(plan.start_time_s - 0.05, plan.end_time_s + 0.05, 400)
+        states = [evaluate_swing(plan, ninja.home_q, t) for t in times]
+        q = np.array([s[0] for s in states])
+        v = np.array([s[1] for s in states])
+        assert np.all(q >= ninja.q_lower) and np.all(q <= ninja.q_upper), seed
+        assert np.all(np.abs(v) <= ninja.v_max), (seed, np.max(np.abs(v) / ninja.v_max))
+        np.testing.assert_allclose(q[0], ninja.home_q, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_edge_meets_the_predicted_fruit_at_the_cut_time(ninja, solver):
+    plan_swing = _planner(ninja, solver)
+    blade = ninja.blade
+    for seed in SEEDS:
+        request = _request(ninja, seed)
+        plan = plan_swing(request)
+        q_cut = evaluate_swing(plan, ninja.home_q, plan.predicted_cut_time_s)[0]
+        centre_W = request.prediction.position_at(plan.predicted_cut_time_s)
+        centre_K = ninja.katana_pose(q_cut).inverse().multiply(centre_W)
+        # The fruit touches the cutting edge (x_K = edge + r), in the blade's plane, along the blade.
+        assert abs(centre_K[0] - (blade.edge_x + request.prediction.radius_m)) < 0.01, (seed, centre_K)
+        assert abs(centre_K[2]) < 0.015 and blade.y_min < centre_K[1] < blade.y_max, (seed, centre_K)
+        np.testing.assert_allclose(plan.predicted_cut_point_W, centre_W)
+
+
+def test_planner_without_a_reachable_intercept_says_so(ninja):
+    far_away = FruitPrediction(fruit_id=3, reference_time_s=0.0, position_W=np.array([5.0, 5.0, -3.0]),
+                               velocity_W=np.array([0.0, 0.0, 8.0]))
+    request = PlanRequest(prediction=far_away, start_q=ninja.home_q, earliest_start_s=0.1, plan_time_s=0.0,
+                          latest_cut_s=3.7)
+    for solver in ("ik", "kto"):
+        plan = _planner(ninja, solver)(request)
+        assert not plan.success and plan.trajectory is None
+        assert "reach" in plan.message
+        # With no trajectory the arm holds where it is.
+        q, v, a = evaluate_swing(plan, ninja.home_q, 1.0)
+        np.testing.assert_array_equal(q, ninja.home_q)
+        assert not np.any(v) and not np.any(a)
+
+
+def test_plans_are_fast_enough_for_the_fruit(ninja):
+    """Not a timing benchmark: just that a plan takes well under the fruit's flight time."""
+    plan_swing = _planner(ninja, "ik")
+    plan = plan_swing(_request(ninja, 0))
+    assert plan.solve_time_s < 0.5
