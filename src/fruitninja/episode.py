@@ -34,6 +34,10 @@ from fruitninja.world import add_arm_controller, build_dojo, launch_fruit
 FOLLOW_THROUGH_RESERVE_S = 0.3
 """Cuts are planned no later than this before the episode ends (s), so the swing can finish."""
 
+REPLAY_CAMERA_W = np.array([2.4, -2.8, 1.3])
+REPLAY_TARGET_W = np.array([0.7, 0.0, -0.2])
+"""Where the replay's camera starts, and what it looks at (m, W)."""
+
 VELOCITY_TOLERANCE = 1.02
 """Executed joint speeds up to this fraction of the limit count as within it (tracking ripple)."""
 
@@ -153,6 +157,10 @@ def run(scenario: Scenario) -> EpisodeResult:
     meshcat = visualizer = None
     if scenario.record_replay:
         meshcat = Meshcat()
+        # No floor grid (the fruit rises from 3 m below the arm's base); a view of the whole flight.
+        meshcat.SetProperty("/Grid", "visible", False)
+        meshcat.SetProperty("/Axes", "visible", False)
+        meshcat.SetCameraPose(REPLAY_CAMERA_W, REPLAY_TARGET_W)
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, dojo.scene_graph, meshcat,
             MeshcatVisualizerParams(publish_period=1.0 / 60.0, role=Role.kIllustration))

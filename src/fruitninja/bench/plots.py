@@ -11,6 +11,7 @@ matplotlib.use("Agg")  # headless: the study runs without a display
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from fruitninja.bench.executor import atomic_write_bytes  # noqa: E402
 
@@ -83,6 +84,7 @@ def plot_per_trial(per_solver: dict[str, list[dict]], path: Path, value: str, yl
             axes.plot(trials[~success], values[~success], "o", ms=5, mfc="none", color=_color(solver),
                       label=f"{solver} (plan failed)")
     axes.set(xlabel="trial", ylabel=ylabel, title=title)
+    axes.xaxis.set_major_locator(MaxNLocator(integer=True))
     if log:
         axes.set_yscale("log")
     axes.grid(alpha=0.3)

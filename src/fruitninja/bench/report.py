@@ -133,6 +133,7 @@ def render_report(summary: dict, plots: dict[str, str], command: str, partial_no
         f" (trial i = seed {study['seed']} + i, the same fruit for every solver); the planner is handed "
         + ("the camera's perception." if study["perception"] else "the true fruit state, as in the paper."),
         "Hit = any blade contact (the paper's measure); sliced = a real cut (edge first, fast enough).",
+        "Solver success = the planner delivered a swing the arm ran (one plan per trial with the oracle).",
         "Solve time = every planning step of the trial (all plans and retries). Limit violations = trials",
         "whose executed motion left the iiwa 7's joint position, velocity or torque limits.",
     ]

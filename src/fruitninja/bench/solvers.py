@@ -44,7 +44,10 @@ def run_pair(scenario: Scenario, trial: int, solver: str) -> dict:
     plans = [plan.summary() for plan in result.plans]
     times, speeds = result.blade_speed_trace
     return {
-        "solver_success": bool(plans and plans[-1]["success"]),
+        # A successful plan is a swing the arm ran (the planner system rejects late ones). With the oracle a
+        # trial has one plan; with perception re-plans after the fruit has gone may fail, and do not count.
+        "solver_success": any(p["success"] for p in plans),
+        "last_plan_success": bool(plans and plans[-1]["success"]),
         "hit": fruit.hit,
         "sliced": fruit.sliced,
         "outcome": fruit.outcome,
@@ -68,6 +71,11 @@ def study_options(base: Scenario, seed: int, perception: bool) -> dict:
     scenario.pop("seed", None)
     scenario["planner"].pop("solver", None)
     scenario.pop("output_dir", None)
+    if not perception:
+        # With the oracle the camera and the perception pipeline take no part: their settings (and new
+        # defaults in them) do not make a different study.
+        scenario.pop("camera", None)
+        scenario.pop("perception", None)
     options = {"seed": seed, "perception": perception, "scenario": scenario}
     digest = hashlib.sha1(json.dumps(options, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return {**options, "study_id": digest}
@@ -110,16 +118,17 @@ def _check_resumable(out: Path, options: dict, log: JsonlLog, resume: bool) -> l
     stored_options_path = out / "study.json"
     records = log.read()
     if not resume:
-        if records or stored_options_path.exists():
+        if records:
             fail(f"--out {out} already holds a study (results.jsonl); pass --resume to continue it "
                  "or choose another --out")
         return []
-    if stored_options_path.exists():
+    if stored_options_path.exists() and records:
         stored = json.loads(stored_options_path.read_text(encoding="utf-8"))
         if stored.get("study_id") != options["study_id"]:
             differing = [name for name in ("seed", "perception", "scenario")
                          if stored.get(name) != options[name]]
-            described = ", ".join(_describe(name, stored.get(name)) for name in differing) or "its options"
+            described = ", ".join(_describe(name, stored.get(name), options[name]) for name in differing)
+            described = described or "other options"
             fail(f"--resume: {out} holds a study with {described}; rerun with the same --seed, --perception, "
                  "--scenario and --set, or choose another --out")
     foreign = [r for r in records if r.get("study_id") != options["study_id"]]
@@ -129,12 +138,22 @@ def _check_resumable(out: Path, options: dict, log: JsonlLog, resume: bool) -> l
     return records
 
 
-def _describe(name: str, value: object) -> str:
+def _describe(name: str, stored: object, current: object) -> str:
     if name == "seed":
-        return f"--seed {value}"
+        return f"--seed {stored}"
     if name == "perception":
-        return "--perception" if value else "the oracle (no --perception)"
-    return "other scenario values (--scenario/--set)"
+        return "--perception" if stored else "the oracle (no --perception)"
+    fields = _differing_fields(stored, current)
+    shown = ", ".join(fields[:4]) + (", …" if len(fields) > 4 else "")
+    return f"other scenario values ({shown})"
+
+
+def _differing_fields(stored: object, current: object, prefix: str = "") -> list[str]:
+    """Dotted names of the scenario fields whose values differ (new or removed fields included)."""
+    if isinstance(stored, dict) and isinstance(current, dict):
+        names = sorted(set(stored) | set(current))
+        return [f for n in names for f in _differing_fields(stored.get(n), current.get(n), f"{prefix}{n}.")]
+    return [] if stored == current else [prefix.rstrip(".")]
 
 
 @click.command("solvers", context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})

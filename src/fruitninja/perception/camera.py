@@ -55,7 +55,8 @@ class Intrinsics:
         ``PRINCIPAL_POINT_OFFSET_PX``)."""
         info = camera_info(config)
         return Intrinsics(info.width(), info.height(), info.focal_x(), info.focal_y(),
-                          info.center_x() + PRINCIPAL_POINT_OFFSET_PX, info.center_y() + PRINCIPAL_POINT_OFFSET_PX)
+                          info.center_x() + PRINCIPAL_POINT_OFFSET_PX,
+                          info.center_y() + PRINCIPAL_POINT_OFFSET_PX)
 
 
 def camera_info(config: CameraConfig) -> CameraInfo:
@@ -109,5 +110,6 @@ def add_depth_noise(depth_m: np.ndarray, intrinsics: Intrinsics, config: CameraC
     noisy = np.array(depth_m, dtype=np.float32, copy=True)
     finite = np.isfinite(noisy)
     z = noisy[finite]
-    noisy[finite] = z + (rng.standard_normal(z.shape) * depth_noise_rms(z, intrinsics, config)).astype(np.float32)
+    noise = rng.standard_normal(z.shape) * depth_noise_rms(z, intrinsics, config)
+    noisy[finite] = z + noise.astype(np.float32)
     return noisy

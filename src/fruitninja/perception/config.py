@@ -45,7 +45,7 @@ class PerceptionConfig:
     # Blobs with fewer pixels are ignored (too little surface for a fit).
     min_blob_pixels: int = 12
     # Paper detector: per-channel RGB half-width of the colour window (0–255).
-    paper_threshold_rgb: list[float] = field(default_factory=lambda: [60.0, 60.0, 60.0])
+    paper_threshold_rgb: list[float] = field(default_factory=lambda: [50.0, 50.0, 50.0])
     # Tracker: published after this many observations; dropped after this long unseen (s).
     min_observations: int = 3
     max_coast_s: float = 0.3
@@ -79,11 +79,13 @@ def validate_perception(camera: CameraConfig, perception: PerceptionConfig,
           "in [0, 90]", perception.robot_hue_tolerance_deg)
     check(3 <= perception.min_blob_pixels <= 100000, "perception.min_blob_pixels", "in [3, 100000]",
           perception.min_blob_pixels)
-    check(len(perception.paper_threshold_rgb) == 3 and all(0 <= x <= 255 for x in perception.paper_threshold_rgb),
+    thresholds = perception.paper_threshold_rgb
+    check(len(thresholds) == 3 and all(0 <= x <= 255 for x in thresholds),
           "perception.paper_threshold_rgb", "3 numbers in [0, 255]", perception.paper_threshold_rgb)
     check(3 <= perception.min_observations <= 1000, "perception.min_observations", "in [3, 1000]",
           perception.min_observations)
-    check(0.0 < perception.max_coast_s <= 10.0, "perception.max_coast_s", "in (0, 10]", perception.max_coast_s)
+    check(0.0 < perception.max_coast_s <= 10.0, "perception.max_coast_s", "in (0, 10]",
+          perception.max_coast_s)
     check(0.0 < perception.gate_m <= 5.0, "perception.gate_m", "in (0, 5]", perception.gate_m)
     check(0.0 < perception.max_speed_mps <= 100.0, "perception.max_speed_mps", "in (0, 100]",
           perception.max_speed_mps)

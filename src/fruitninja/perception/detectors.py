@@ -34,6 +34,10 @@ GAUSS_NEWTON_ITERATIONS = 4
 SPLIT_AREA_RATIO = 1.6
 """A blob this many times larger than one fruit's disc at its distance holds several fruit."""
 
+MIN_COVERAGE = 0.2
+"""Blobs showing less of a fruit than this (and not cut by the image border) are not trusted: slivers
+beside the katana, stray patches on the arm."""
+
 CENTRE_SIGMA_FLOOR_M = 3e-4
 """Least standard deviation given to a detected centre (m): mesh facets and pixel quantisation."""
 
@@ -76,6 +80,41 @@ class _Rays:
             self._yn = ((np.arange(k.height) - k.cy) / k.fy).astype(np.float64)
             self._key = k
         return self._xn, self._yn
+
+
+_PAIR_ROWS = np.array([0, 0, 0, 1, 1, 2])
+_PAIR_COLS = np.array([0, 1, 2, 1, 2, 2])
+
+
+class _BlobSums:
+    """Per-blob sums over pixels sorted by blob (``numpy.add.reduceat``: one pass for many columns)."""
+
+    _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+    def __init__(self, blob: np.ndarray, count: int):
+        self.starts = np.searchsorted(blob, np.arange(count))
+        self.pixels = np.diff(np.append(self.starts, len(blob))).astype(float)
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        return np.add.reduceat(values, self.starts, axis=0)
+
+    def normal_equations(self, slope: np.ndarray, residual: np.ndarray,
+                         weight: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Σ w g gᵀ (count, 3, 3) and Σ w g e (count, 3) for per-pixel gradients g and residuals e."""
+        weighted = slope if weight is None else slope * weight[:, None]
+        products = np.concatenate(
+            [weighted[:, _PAIR_ROWS] * slope[:, _PAIR_COLS], weighted * residual[:, None]], axis=1)
+        totals = self(products)
+        normal = np.empty((len(totals), 3, 3))
+        for index, (i, j) in enumerate(self._PAIRS):
+            normal[:, i, j] = normal[:, j, i] = totals[:, index]
+        return normal + 1e-9 * np.eye(3), totals[:, 6:]
+
+
+def _disc_pixels(k: Intrinsics, radius_m: float, depth_m: np.ndarray, cos_off_axis: np.ndarray) -> np.ndarray:
+    """Image area (pixels) of a whole sphere of ``radius_m`` whose centre is at depth ``depth_m`` (m)
+    and ``cos_off_axis`` off the optical axis: solid angle π r²/D² over cos³θ per unit image area."""
+    return np.pi * k.fx * k.fy * radius_m**2 / (depth_m**2 * cos_off_axis)
 
 
 def _border_flags(stats: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -154,12 +193,12 @@ class SphereDetector:
         centres, rms, sigma, pixels, border = self._merge_fragments(points_C, blob, centres, rms, sigma,
                                                                     pixels, border)
         distance = np.linalg.norm(centres, axis=1)
-        r = self.radius_m
-        disc_pixels = np.pi * intrinsics.fx * intrinsics.fy * r * r / np.maximum(distance**2 - r * r, 1e-6)
-        coverage = pixels / disc_pixels
+        coverage = pixels / _disc_pixels(intrinsics, self.radius_m, np.maximum(centres[:, 2], 1e-6),
+                                         centres[:, 2] / np.maximum(distance, 1e-9))
         # A sphere's points lie on it; anything else (a cut half's face edge, a stray patch) does not.
         noise = self.depth_sigma_per_m2 * distance**2
-        good = (rms <= 0.12 * r + 1.5 * noise) & np.isfinite(centres).all(axis=1)
+        good = (rms <= 0.12 * self.radius_m + 1.5 * noise) & np.isfinite(centres).all(axis=1)
+        good &= (coverage >= MIN_COVERAGE) | border
         centres_W = X_WC.multiply(centres[good].T).T
         return [Detection(center_W=c, sigma_m=float(s), pixels=int(n), coverage=float(f), rms_m=float(e),
                           on_border=bool(b))
@@ -168,30 +207,55 @@ class SphereDetector:
 
     def _fit(self, points_C: np.ndarray, blob: np.ndarray, count: int) -> tuple[np.ndarray, ...]:
         """Known-radius least-squares sphere per blob: centres (count, 3) in C (m), RMS residuals (m),
-        centre standard deviations (m) and pixel counts."""
+        centre standard deviations (m) and pixel counts. Every blob index below ``count`` must occur."""
         r = self.radius_m
-        pixels = np.bincount(blob, minlength=count).astype(float)
-        safe = np.maximum(pixels, 1.0)
-        mean = np.column_stack([np.bincount(blob, points_C[:, k], count) for k in range(3)]) / safe[:, None]
+        if np.any(blob[1:] < blob[:-1]):
+            order = np.argsort(blob, kind="stable")
+            points_C, blob = points_C[order], blob[order]
+        sums = _BlobSums(blob, count)
+        pixels = sums.pixels
+        mean = sums(points_C) / pixels[:, None]
         # The mean of a visible cap sits about 2r/3 in front of the centre, along the viewing ray.
         centres = mean + (2.0 * r / 3.0) * mean / np.linalg.norm(mean, axis=1, keepdims=True)
-        pairs = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
         for _ in range(GAUSS_NEWTON_ITERATIONS):
             offset = points_C - centres[blob]
-            length = np.linalg.norm(offset, axis=1)
+            length = np.sqrt(np.einsum("ij,ij->i", offset, offset))
             unit = offset / np.maximum(length, 1e-9)[:, None]
-            residual = length - r
-            normal = np.empty((count, 3, 3))
-            for i, j in pairs:
-                normal[:, i, j] = normal[:, j, i] = np.bincount(blob, unit[:, i] * unit[:, j], count)
-            normal += 1e-9 * np.eye(3)
-            gradient = np.column_stack([np.bincount(blob, unit[:, k] * residual, count) for k in range(3)])
+            normal, gradient = sums.normal_equations(unit, length - r, None)
             centres = centres + np.linalg.solve(normal, gradient[:, :, None])[:, :, 0]
-        residual = np.linalg.norm(points_C - centres[blob], axis=1) - r
-        rms = np.sqrt(np.bincount(blob, residual * residual, count) / safe)
+        if self.depth_sigma_per_m2 > 0.0:
+            centres, normal = self._refine_along_rays(points_C, blob, sums, centres)
+        offset = points_C - centres[blob]
+        residual = np.sqrt(np.einsum("ij,ij->i", offset, offset)) - r
+        rms = np.sqrt(sums(residual * residual) / pixels)
         variance = np.trace(np.linalg.inv(normal), axis1=1, axis2=2) / 3.0 * rms**2
         sigma = np.maximum(np.sqrt(variance), CENTRE_SIGMA_FLOOR_M)
         return centres, rms, sigma, pixels
+
+    def _refine_along_rays(self, points_C: np.ndarray, blob: np.ndarray, sums: _BlobSums,
+                           centres: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Refit with residuals along each pixel's ray (stereo depth noise lies along the ray).
+
+        With noisy depth the radial residual of the plain fit is biased: a point pushed along a ray that
+        grazes the sphere lands outside it by about σ² sin²φ / 2r, and the fit pulls the centre towards
+        the camera (3 cm at 4 m with the D415 model). Here the residual is measured range minus the
+        range where the ray meets the sphere, s = d·c − sqrt(r² − |c|² + (d·c)²); rays near the limb,
+        where s is ill-defined, are down-weighted. Returns centres and the normal matrices.
+        """
+        r = self.radius_m
+        ranges = np.linalg.norm(points_C, axis=1)
+        rays = points_C / ranges[:, None]
+        normal = np.zeros((len(centres), 3, 3))
+        for _ in range(GAUSS_NEWTON_ITERATIONS):
+            c = centres[blob]
+            along = np.einsum("ij,ij->i", rays, c)
+            q_squared = r * r - np.einsum("ij,ij->i", c, c) + along**2
+            q = np.sqrt(np.maximum(q_squared, (0.2 * r) ** 2))
+            weight = np.clip(q_squared / (0.5 * r) ** 2, 0.0, 1.0)
+            slope = rays + (c - along[:, None] * rays) / q[:, None]  # d s / d c
+            normal, gradient = sums.normal_equations(slope, ranges - (along - q), weight)
+            centres = centres + np.linalg.solve(normal, gradient[:, :, None])[:, :, 0]
+        return centres, normal
 
     def _split_crowded(self, blob: np.ndarray, border: np.ndarray, points_C: np.ndarray, rows: np.ndarray,
                        cols: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -201,8 +265,11 @@ class SphereDetector:
         """
         count = len(border)
         pixels = np.bincount(blob, minlength=count).astype(float)
-        depth = np.bincount(blob, points_C[:, 2], count) / np.maximum(pixels, 1.0) + self.radius_m / 3.0
-        disc = np.pi * k.fx * k.fy * self.radius_m**2 / np.maximum(depth**2, 1e-6)
+        mean = np.column_stack([np.bincount(blob, points_C[:, i], count) for i in range(3)])
+        mean /= np.maximum(pixels, 1.0)[:, None]
+        depth = mean[:, 2] + self.radius_m / 3.0
+        disc = _disc_pixels(k, self.radius_m, np.maximum(depth, 1e-6),
+                            mean[:, 2] / np.maximum(np.linalg.norm(mean, axis=1), 1e-9))
         crowded = np.flatnonzero(pixels > SPLIT_AREA_RATIO * disc)
         if len(crowded) == 0:
             return blob, border
@@ -233,10 +300,20 @@ class SphereDetector:
         # Each blob joins the biggest blob near it.
         owner = np.argmax(np.where(close, pixels[None, :], -1.0), axis=1)
         groups, group_of = np.unique(owner, return_inverse=True)
-        merged_blob = group_of[blob]
         merged_border = np.bincount(group_of, border.astype(float), len(groups)) > 0
-        centres, rms, sigma, pixels = self._fit(points_C, merged_blob, len(groups))
-        return centres, rms, sigma, pixels, merged_border
+        # Keep the fits of untouched blobs; refit only the groups that gained a piece.
+        members = np.bincount(group_of, minlength=len(groups))
+        kept = np.flatnonzero(members[group_of] == 1)
+        out = [a[kept] for a in (centres, rms, sigma, pixels)]
+        changed = np.flatnonzero(members > 1)
+        relabel = np.full(len(groups), -1)
+        relabel[changed] = np.arange(len(changed))
+        pixel_group = relabel[group_of[blob]]
+        chosen = pixel_group >= 0
+        refit = self._fit(points_C[chosen], pixel_group[chosen], len(changed))
+        order = np.concatenate([group_of[kept], changed])
+        merged = [np.concatenate([a, b])[np.argsort(order)] for a, b in zip(out, refit, strict=True)]
+        return (*merged, merged_border)
 
 
 class PaperDetector:
@@ -268,8 +345,8 @@ class PaperDetector:
             points_W = X_WC.multiply(np.vstack([z * xn[cols], z * yn[rows], z])).T
             deepest = int(np.argmax(z))
             centre = np.array([points_W[:, 0].mean(), points_W[:, 1].mean(), points_W[deepest, 2]])
-            detections.append(Detection(center_W=centre, sigma_m=0.02, pixels=len(rows), coverage=float("nan"),
-                                        rms_m=float("nan"), on_border=False))
+            detections.append(Detection(center_W=centre, sigma_m=0.02, pixels=len(rows),
+                                        coverage=float("nan"), rms_m=float("nan"), on_border=False))
         return detections
 
 

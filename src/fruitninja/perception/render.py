@@ -60,7 +60,8 @@ class FruitCamera:
                     plant.SetFreeBodyPose(self._plant_context, fruit.half_b, RigidTransform(
                         X_b.rotation(), centres_W[index] - 0.5 * halves_apart_m * axis))
             else:
-                set_fruit_state(plant, self._plant_context, fruit, PARKED_W + [3.0 * index, 0, 0], np.zeros(3))
+                parked = PARKED_W + np.array([3.0 * index, 0.0, 0.0])
+                set_fruit_state(plant, self._plant_context, fruit, parked, np.zeros(3))
 
     def render(self, time_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Colour (H, W, 4) RGBA uint8 (as Drake renders it) and depth (H, W) float32 in m (inf: nothing

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.multibody.inverse_kinematics import InverseKinematics
-from pydrake.solvers import SnoptSolver
+from pydrake.solvers import ClpSolver, MathematicalProgram, SnoptSolver
 from pydrake.trajectories import PiecewisePolynomial
-from scipy.optimize import linprog
 
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import CutRequirement, FruitPrediction, PlanRequest, SwingPlan
@@ -28,6 +27,10 @@ ACCELERATION_LIMITS = np.array([16.0, 16.0, 20.0, 22.0, 26.0, 32.0, 32.0])
 
 SPEED_MARGIN = 1.25
 """Our planners aim this many times the least normal speed that cuts (covers tracking and prediction error)."""
+
+APPROACH_CLEARANCE_M = 0.02
+APPROACH_CLEARANCE_CUTOFF_S = 0.03
+"""Before the last APPROACH_CLEARANCE_CUTOFF_S (s) of the approach, the blade keeps this far (m) from the fruit."""
 
 FOLLOW_THROUGH_LIMIT_MARGIN = 0.04
 """A follow-through stops this far (rad) inside the position limits."""
@@ -104,6 +107,7 @@ class InterceptPlanner:
         self.v_limit = config.velocity_limit_fraction * ninja.v_max
         self.a_limit = ACCELERATION_LIMITS.copy()
         self._snopt = SnoptSolver()
+        self._lp_solver = ClpSolver()
         X_WK_home = ninja.katana_pose(ninja.home_q)
         self._sweet_spot_W = X_WK_home.multiply(np.array([0.0, np.mean(BLADE_REGION_Y_K), 0.0]))
         self._blade_axis_home_W = -X_WK_home.rotation().matrix()[:, 1]
@@ -138,6 +142,9 @@ class InterceptPlanner:
                 message = "no swing within the joint limits reaches the cut state"
                 continue
             trajectory, approach_s, duration_s = swing
+            if not self.clears_fruit_before_cut(trajectory, approach_s, request.prediction, t_cut):
+                message = "every swing found would strike the fruit before the cut"
+                continue
             start = t_cut - approach_s
             if start < request.earliest_start_s:
                 message = "too little time left to swing"
@@ -281,15 +288,21 @@ class InterceptPlanner:
         R_WK = X_WK.rotation().matrix()
         tilt_rows = (R_WK.T @ jacobian[:3])[:2]
         n = ninja.num_joints
-        result = linprog(
-            c=np.concatenate([np.zeros(n), [-1.0]]),
-            A_ub=np.vstack([np.hstack([tilt_rows, np.zeros((2, 1))]), np.hstack([-tilt_rows, np.zeros((2, 1))])]),
-            b_ub=np.full(4, MAX_BLADE_TILT_RATE),
-            A_eq=np.hstack([jacobian[3:], -direction[:, None]]), b_eq=np.zeros(3),
-            bounds=[(-v, v) for v in self.v_limit] + [(0.0, None)], method="highs")
-        if result.status != 0 or result.x[-1] < 1e-3:
+        # Variables x = (q̇, s): maximise the blade speed s with J_v q̇ = s·d, |q̇| within the limits and the
+        # blade's out-of-plane turning rate bounded.
+        lp = MathematicalProgram()
+        x = lp.NewContinuousVariables(n + 1, "qdot_speed")
+        lp.AddLinearCost(np.concatenate([np.zeros(n), [-1.0]]), 0.0, x)
+        lp.AddLinearEqualityConstraint(np.hstack([jacobian[3:], -direction[:, None]]), np.zeros(3), x)
+        lp.AddLinearConstraint(np.hstack([tilt_rows, np.zeros((2, 1))]), np.full(2, -MAX_BLADE_TILT_RATE),
+                               np.full(2, MAX_BLADE_TILT_RATE), x)
+        lp.AddBoundingBoxConstraint(np.concatenate([-self.v_limit, [0.0]]),
+                                    np.concatenate([self.v_limit, [np.inf]]), x)
+        result = self._lp_solver.Solve(lp, None, None)
+        if not result.is_success() or result.GetSolution(x)[-1] < 1e-3:
             return None
-        fastest, qdot_fastest = float(result.x[-1]), result.x[:n]
+        solution = result.GetSolution(x)
+        fastest, qdot_fastest = float(solution[-1]), solution[:n]
         edge_W = R_WK[:, 0]
         required = self.requirement.min_normal_speed_mps(ninja.effective_mass(q, p_KC, edge_W))
         # v_n(s) = s·(d·x_K) − v_fruit·x_K: the blade speed s that gives the margin over the needed v_n.
@@ -321,6 +334,27 @@ class InterceptPlanner:
         duration = max(min(max(gentle, 0.1), safe), 0.02)
         return duration, cut.q + 0.5 * duration * cut.qdot
 
+    def clears_fruit_before_cut(self, trajectory, approach_s: float, prediction: FruitPrediction,
+                                t_cut: float, samples: int = 40) -> bool:
+        """True when the blade stays clear of the predicted fruit during the approach.
+
+        A wind-up can sweep the blade through the fruit's path before the cut, where it would knock the
+        fruit (and the arm) about. Checked up to ``APPROACH_CLEARANCE_CUTOFF_S`` before the cut, with the
+        fruit as a sphere and the blade as its box in K.
+        """
+        ninja = self.ninja
+        half_size = np.array([ninja.blade.width / 2, (ninja.blade.y_max - ninja.blade.y_min) / 2,
+                              ninja.blade.thickness / 2])
+        centre_K = np.array([0.0, (ninja.blade.y_max + ninja.blade.y_min) / 2, 0.0])
+        last = approach_s - APPROACH_CLEARANCE_CUTOFF_S
+        for local in np.linspace(0.0, max(last, 0.0), samples):
+            X_WK = ninja.katana_pose(trajectory.value(local)[:, 0])
+            p_K = X_WK.inverse().multiply(prediction.position_at(t_cut - approach_s + local)) - centre_K
+            outside = np.maximum(np.abs(p_K) - half_size, 0.0)
+            if np.linalg.norm(outside) < prediction.radius_m + APPROACH_CLEARANCE_M:
+                return False
+        return True
+
     def within_limits(self, trajectory, duration_s: float, samples: int = 40) -> bool:
         """True when ``trajectory`` keeps inside the position, velocity and torque limits (with margins)."""
         ninja = self.ninja
@@ -340,17 +374,29 @@ class InterceptPlanner:
 
 def hermite_approach_time(start_q: np.ndarray, cut_q: np.ndarray, cut_qdot: np.ndarray,
                           v_limit: np.ndarray, a_limit: np.ndarray) -> float | None:
-    """Shortest duration (s) of a cubic from rest at ``start_q`` to (``cut_q``, ``cut_qdot``) in limits."""
-    durations = np.arange(0.12, 2.5, 0.01)[:, None, None]
+    """Shortest duration (s, to 10 ms) of a cubic from rest at ``start_q`` to (``cut_q``, ``cut_qdot``) in limits.
+
+    Searched on a coarse grid of durations, then refined below the first feasible one.
+    """
     tau = np.linspace(0.0, 1.0, 41)[None, :, None]
     delta = (cut_q - start_q)[None, None, :]
     v1 = cut_qdot[None, None, :]
-    velocity = (6 * tau - 6 * tau**2) * delta / durations + (3 * tau**2 - 2 * tau) * v1
-    acceleration = (6 - 12 * tau) * delta / durations**2 + (6 * tau - 2) * v1 / durations
-    ok = np.all(np.abs(velocity) <= v_limit, axis=(1, 2)) & np.all(np.abs(acceleration) <= a_limit, axis=(1, 2))
+
+    def feasible(durations: np.ndarray) -> np.ndarray:
+        T = durations[:, None, None]
+        velocity = (6 * tau - 6 * tau**2) * delta / T + (3 * tau**2 - 2 * tau) * v1
+        acceleration = (6 - 12 * tau) * delta / T**2 + (6 * tau - 2) * v1 / T
+        return (np.all(np.abs(velocity) <= v_limit, axis=(1, 2))
+                & np.all(np.abs(acceleration) <= a_limit, axis=(1, 2)))
+
+    coarse = np.arange(0.12, 2.5, 0.1)
+    ok = feasible(coarse)
     if not np.any(ok):
         return None
-    return float(durations[np.argmax(ok), 0, 0])
+    first = int(np.argmax(ok))
+    fine = np.arange(coarse[max(first - 1, 0)], coarse[first] + 1e-9, 0.01)
+    fine_ok = feasible(fine)
+    return float(fine[np.argmax(fine_ok)]) if np.any(fine_ok) else float(coarse[first])
 
 
 def backswing_times(start_q: np.ndarray, cut_q: np.ndarray, cut_qdot: np.ndarray, v_limit: np.ndarray,
