@@ -97,7 +97,7 @@ def format_table(result) -> str:
     header = ("fruit", "colour", "solver", "plan", "solve ms", "outcome", "cut time s", "blade m/s")
     rows = [header]
     for fruit in result.fruits:
-        plans = [p for p in result.plans if p.fruit_id == fruit.fruit_id]
+        plans = [p for p in result.plans if p.target_fruit_id == fruit.fruit_id]
         plan = next((p for p in reversed(plans) if p.success), plans[-1] if plans else None)
         rows.append((
             str(fruit.fruit_id), fruit.color, result.scenario.planner.solver,
@@ -112,7 +112,8 @@ def format_table(result) -> str:
     lines.insert(1, "  ".join("-" * width for width in widths))
     failures = [p for p in result.plans if not p.success]
     for plan in failures:
-        lines.append(f"plan for fruit {plan.fruit_id} at t={plan.plan_time_s:.3f} s failed: {plan.message}")
+        target = "a phantom track" if plan.target_fruit_id is None else f"fruit {plan.target_fruit_id}"
+        lines.append(f"plan for {target} at t={plan.plan_time_s:.3f} s failed: {plan.message}")
     return "\n".join(lines)
 
 

@@ -38,6 +38,9 @@ REPLAY_CAMERA_W = np.array([2.4, -2.8, 1.3])
 REPLAY_TARGET_W = np.array([0.7, 0.0, -0.2])
 """Where the replay's camera starts, and what it looks at (m, W)."""
 
+PLAN_ATTRIBUTION_RADIUS_M = 0.25
+"""A plan is for the launched fruit within this distance (m) of where the planner saw it; else a phantom."""
+
 VELOCITY_TOLERANCE = 1.02
 """Executed joint speeds up to this fraction of the limit count as within it (tracking ripple)."""
 
@@ -140,7 +143,10 @@ def run(scenario: Scenario) -> EpisodeResult:
     controller, torque_request = add_arm_controller(builder, dojo, ninja, scenario.controller)
 
     predictions = add_prediction_source(builder, dojo, scenario, launches)
-    paper_targets = {launch.fruit_id: (launch.target_W, launch.target_time_s) for launch in launches}
+    # The paper's planners were handed the launch target; that only makes sense when the planner's fruit ids
+    # are the launches' (the oracle), not perception's track ids.
+    paper_targets = ({launch.fruit_id: (launch.target_W, launch.target_time_s) for launch in launches}
+                     if scenario.perception.oracle else None)
     planner = builder.AddNamedSystem("planner", SwingPlannerSystem(
         make_planner(scenario.planner.solver, ninja, scenario.planner, requirement), ninja.home_q,
         scenario.planner, latest_cut_s=scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S,
@@ -193,8 +199,10 @@ def run(scenario: Scenario) -> EpisodeResult:
     times, states = arm_log.sample_times(), arm_log.data().T
     torques = torque_log.FindLog(root_context).data().T
     fruits = _fruit_results(dojo, launches, monitor.events)
+    plans = list(schedule.history)
+    _attribute_plans(plans, launches)
     return EpisodeResult(
-        scenario=scenario, fruits=fruits, plans=list(schedule.history),
+        scenario=scenario, fruits=fruits, plans=plans,
         sim_time_s=float(root_context.get_time()), wall_time_s=sim_wall,
         blade_speed_trace=_katana_speed_trace(ninja, times, states),
         limit_violations=_limit_violations(ninja, states, torques),
@@ -212,6 +220,17 @@ def _fruit_results(dojo, launches: list[Launch], events: list[CutEvent]) -> list
                                    blade_speed_mps=None if cut is None else cut.blade_speed_mps,
                                    launch=launch, contacts=contacts))
     return results
+
+
+def _attribute_plans(plans: list[SwingPlan], launches: list[Launch]) -> None:
+    """Set each plan's ``target_fruit_id``: the launched fruit nearest where the planner saw its fruit."""
+    for plan in plans:
+        if plan.observed_point_W is None:
+            continue
+        distances = [np.linalg.norm(launch.state_at(plan.plan_time_s)[0] - plan.observed_point_W)
+                     for launch in launches]
+        nearest = int(np.argmin(distances))
+        plan.target_fruit_id = nearest if distances[nearest] <= PLAN_ATTRIBUTION_RADIUS_M else None
 
 
 def _katana_speed_trace(ninja: NinjaModel, times: np.ndarray, states: np.ndarray,

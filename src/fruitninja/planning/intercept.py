@@ -73,8 +73,9 @@ MAX_INTERCEPT_TIMES = 7
 MIN_CUT_TIME_SPACING_S = 0.04
 """Cut times tried by one plan lie at least this far apart (s)."""
 
-SIMILAR_SWING_WINDOW_S = 0.3
-"""Cut times this close (s) need similar swings: one too slow for its cut time rules out its neighbours."""
+SIMILAR_SWING_WINDOW_S = 0.1
+"""Cut times this little earlier (s) than one whose swing was too slow need about as long a swing, with
+less time for it: they are skipped."""
 
 MAX_SCORE_M = 0.9
 """Points of the path scoring worse than this (m from the blade's sweet spot) are out of reach."""
@@ -118,7 +119,7 @@ class InterceptPlanner:
         """Plan one swing at ``request.prediction``; failures come back as ``success=False``.
 
         Cut times are tried best first. When a swing needs more time than is left before its cut time,
-        nearby cut times (similar arm configurations, similar swings) that leave no more time are skipped.
+        the cut times just before it (similar swings, less time) are skipped.
         """
         started = time.perf_counter()
         times, scores = self.score_cut_times(request)
@@ -148,8 +149,7 @@ class InterceptPlanner:
             start = t_cut - approach_s
             if start < request.earliest_start_s:
                 message = "too little time left to swing"
-                too_soon = (np.abs(times - t_cut) < SIMILAR_SWING_WINDOW_S) & (
-                    times < request.earliest_start_s + 0.8 * approach_s)
+                too_soon = (times <= t_cut) & (times > t_cut - SIMILAR_SWING_WINDOW_S)
                 times, scores = times[~too_soon], scores[~too_soon]
                 continue
             return SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=True,

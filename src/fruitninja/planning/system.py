@@ -148,6 +148,7 @@ class SwingPlannerSystem(LeafSystem):
         if request is None:
             return
         plan = self._plan(request)
+        plan.observed_point_W = request.prediction.position_at(t)
         latency = self._config.latency_s if self._config.latency_s is not None else plan.solve_time_s
         plan.late = self._config.latency_s is not None and plan.solve_time_s > self._config.latency_s
         ready_too_late = plan.success and plan.start_time_s < t + latency

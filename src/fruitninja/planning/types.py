@@ -72,13 +72,19 @@ class SwingPlan:
     message: str = ""
     late: bool = False
     attempts: int = 0
+    # Where the planner believed the fruit was when it asked for this plan (m, W), and which launched fruit
+    # that was (filled in after the episode; None for a phantom track). ``fruit_id`` is the planner's own
+    # key: the perception track id, or the launch index under the oracle.
+    observed_point_W: np.ndarray | None = None
+    target_fruit_id: int | None = None
 
     def summary(self) -> dict:
         """The plan as plain JSON-ready values (no trajectory)."""
         point = None if self.predicted_cut_point_W is None else [float(x) for x in self.predicted_cut_point_W]
         return {
             "solver": self.solver,
-            "fruit_id": self.fruit_id,
+            "fruit_id": self.target_fruit_id,
+            "track_id": self.fruit_id,
             "success": bool(self.success),
             "solve_time_s": float(self.solve_time_s),
             "plan_time_s": float(self.plan_time_s),
