@@ -12,28 +12,30 @@ SCENARIO_HELP = "YAML file layered over the built-in defaults (see `fruitninja s
 SET_HELP = "Inline YAML layered last, e.g. --set '{fruit: {count: 3}, sim: {duration_s: 6}}'. Repeatable."
 
 
-def scenario_from_options(scenario_file: str | None, overrides: tuple[str, ...], **fields) -> Scenario:
+FLAG_FIELDS = {
+    "seed": "seed: {}",
+    "solver": "planner: {{solver: {}}}",
+    "fruits": "fruit: {{count: {}}}",
+    "duration": "sim: {{duration_s: {}}}",
+    "out": "output_dir: {}",
+    "oracle": "perception: {{oracle: {}}}",
+    "replay": "record_replay: {}",
+}
+"""Each dedicated flag of `fruitninja play` and the scenario field it sets (an inline YAML template)."""
+
+
+def scenario_from_options(scenario_file: str | None, overrides: tuple[str, ...], **flags) -> Scenario:
     """Defaults, then the file, then each ``--set`` text, then the dedicated flags that were given."""
     scenario = load_scenario(filename=scenario_file)
     for text in overrides:
         scenario = load_scenario(text=text, defaults=scenario)
-    flags = []
-    if fields.get("seed") is not None:
-        flags.append(f"seed: {fields['seed']}")
-    if fields.get("solver") is not None:
-        flags.append(f"planner: {{solver: {fields['solver']}}}")
-    if fields.get("fruits") is not None:
-        flags.append(f"fruit: {{count: {fields['fruits']}}}")
-    if fields.get("duration") is not None:
-        flags.append(f"sim: {{duration_s: {fields['duration']}}}")
-    if fields.get("out") is not None:
-        flags.append(f"output_dir: {_yaml_string(fields['out'])}")
-    if fields.get("oracle") is not None:
-        flags.append(f"perception: {{oracle: {str(fields['oracle']).lower()}}}")
-    if fields.get("replay") is not None:
-        flags.append(f"record_replay: {str(fields['replay']).lower()}")
-    for text in flags:
-        scenario = load_scenario(text=f"{{{text}}}", defaults=scenario)
+    for name, template in FLAG_FIELDS.items():
+        value = flags.get(name)
+        if value is None:
+            continue
+        literal = str(value).lower() if isinstance(value, bool) else (
+            _yaml_string(value) if isinstance(value, str) else str(value))
+        scenario = load_scenario(text="{" + template.format(literal) + "}", defaults=scenario)
     return scenario
 
 

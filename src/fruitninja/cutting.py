@@ -103,7 +103,7 @@ class CutMonitor:
             fruit = self._fruit_of[other]
             if fruit.fruit_id in self.sliced:
                 continue
-            p_W_blade = self._witness_W(plant_context, pair, blade_is_a)
+            p_W_blade = self._witness_W(query, pair, blade_is_a)
             event, normal_W, edge_W, closing = self._judge(plant_context, fruit, p_W_blade,
                                                           root_context.get_time())
             if pair.distance > closing * 1.5 * self.time_step_s and pair.distance > 0.0:
@@ -119,12 +119,11 @@ class CutMonitor:
             self._last_bump[fruit.fruit_id] = event.time_s
         return EventStatus.DidNothing()
 
-    def _witness_W(self, plant_context: Context, pair, blade_is_a: bool) -> np.ndarray:
-        inspector = self.dojo.scene_graph.model_inspector()
-        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
+    @staticmethod
+    def _witness_W(query, pair, blade_is_a: bool) -> np.ndarray:
+        """The blade's closest point of a signed-distance pair, in W (m)."""
         geometry = pair.id_A if blade_is_a else pair.id_B
         p_G = pair.p_ACa if blade_is_a else pair.p_BCb
-        del inspector
         return query.GetPoseInWorld(geometry).multiply(p_G)
 
     def _judge(self, plant_context: Context, fruit: FruitBodies, p_W: np.ndarray,
