@@ -9,8 +9,6 @@ speed and the results are collected.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +20,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from fruitninja.cutting import CutMonitor, cut_requirement
+from fruitninja.files import atomic_write_text
 from fruitninja.launcher import Launch, sample_launches
 from fruitninja.perception.source import add_prediction_source
 from fruitninja.planning.ninja import NinjaModel
@@ -263,20 +262,3 @@ def write_outputs(result: EpisodeResult, out_dir: str | Path) -> dict[str, Path]
         written["html"] = out / "episode.html"
         atomic_write_text(written["html"], result.replay_html)
     return written
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        # mkstemp makes the file private; give it the permissions a plain open() would have.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise

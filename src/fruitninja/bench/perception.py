@@ -15,9 +15,7 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +23,7 @@ import click
 import numpy as np
 from tqdm import tqdm
 
+from fruitninja.files import atomic_write_text, save_figure
 from fruitninja.launcher import sample_launches
 from fruitninja.perception.camera import add_depth_noise, depth_noise_rms
 from fruitninja.perception.detectors import make_detector
@@ -188,14 +187,7 @@ def plot_speed(speed: dict, path: Path) -> None:
     axes.legend()
     axes.grid(True, which="both", alpha=0.3)
     figure.tight_layout()
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(handle)
-    try:
-        figure.savefig(temporary, dpi=120)
-        os.replace(temporary, path)
-    finally:
-        Path(temporary).unlink(missing_ok=True)
-        plt.close(figure)
+    save_figure(figure, path, dpi=120)
 
 
 # -- prediction -----------------------------------------------------------------------------------------
@@ -297,17 +289,6 @@ def _count(text: str, name: str, low: int, high: int) -> int:
     return value
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-
-
 @click.command("perception",
                context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 110})
 @click.option("--out", "out_dir", metavar="DIR", help="Output folder (required): perception.json and "
@@ -374,7 +355,7 @@ def _command(out_dir, configurations_text, trials_text, flights_text, closed_loo
                             "fruits_per_configuration": FRUITS_PER_CONFIGURATION}}
     if closed is not None:
         document["closed_loop"] = closed
-    _atomic_write_text(out / "perception.json", json.dumps(document, indent=2) + "\n")
+    atomic_write_text(out / "perception.json", json.dumps(document, indent=2) + "\n")
     plot_speed(speed["speed"], out / "perception_speed.png")
     _print_summary(document)
     click.echo(f"wrote {out / 'perception.json'} and {out / 'perception_speed.png'}")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import matplotlib
@@ -13,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from fruitninja.bench.executor import atomic_write_bytes  # noqa: E402
+from fruitninja.files import save_figure  # noqa: E402
 
 SOLVER_COLORS = {"paper-ik": "tab:red", "paper-kto": "tab:green", "ik": "tab:orange", "kto": "tab:blue"}
 """The paper drew IK in red and KTO in green; ours take neighbouring colours."""
@@ -24,10 +23,7 @@ def _color(solver: str) -> str:
 
 
 def _save(figure, path: Path) -> None:
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
-    plt.close(figure)
-    atomic_write_bytes(path, buffer.getvalue())
+    save_figure(figure, path)
 
 
 def example_trial(per_solver: dict[str, list[dict]]) -> int | None:

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import click
 
-from fruitninja.bench.executor import Job, JsonlLog, atomic_write_text, run_jobs
+from fruitninja.bench.executor import Job, JsonlLog, run_jobs
+from fruitninja.files import atomic_write_text
 from fruitninja.scenario import SOLVER_NAMES, Scenario, ScenarioError, scenario_as_dict
 
 # Not imported from fruitninja.cli: the CLI imports this module while it loads, and the spawned workers
