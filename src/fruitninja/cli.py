@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 import click
+import numpy as np
 
 from fruitninja.scenario import SOLVER_NAMES, Scenario, ScenarioError, dump_scenario, load_scenario
 
@@ -112,10 +113,15 @@ def format_table(result) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)) for row in rows]
     lines.insert(1, "  ".join("-" * width for width in widths))
-    failures = [p for p in result.plans if not p.success]
-    for plan in failures:
-        target = "a phantom track" if plan.target_fruit_id is None else f"fruit {plan.target_fruit_id}"
-        lines.append(f"plan for {target} at t={plan.plan_time_s:.3f} s failed: {plan.message}")
+    cut_time = {f.fruit_id: f.cut_time_s for f in result.fruits if f.cut_time_s is not None}
+    after_cut = 0
+    for plan in (p for p in result.plans if not p.success):
+        if plan.target_fruit_id is None or plan.plan_time_s > cut_time.get(plan.target_fruit_id, np.inf):
+            after_cut += 1  # perception tracking a piece of a fruit already cut, or a phantom
+            continue
+        lines.append(f"plan for fruit {plan.target_fruit_id} at t={plan.plan_time_s:.3f} s failed: {plan.message}")
+    if after_cut:
+        lines.append(f"{after_cut} plan(s) for pieces of cut fruit found nothing to cut, as expected")
     return "\n".join(lines)
 
 
