@@ -36,6 +36,8 @@ METHODS = ("sphere", "paper")
 DIAMETERS_M = (0.15, 0.4)
 FRUIT_COUNTS = (1, 5, 10, 20, 50)
 FRUITS_PER_CONFIGURATION = 3
+SPEED_REPEATS = {"sphere": 9, "paper": 3}
+"""Timed calls per image and method in the speed study (the paper's method takes ~0.4 s at 50 fruits)."""
 SWING_LEAD_S = 0.5
 """How long before the cut the swing starts (s): the last plan made before then is the one executed."""
 
@@ -141,30 +143,43 @@ def _std(values: list[float]) -> float | None:
 # -- speed ----------------------------------------------------------------------------------------------
 def speed_study(base: Scenario, trials: int, rng: np.random.Generator, counts: tuple[int, ...] = FRUIT_COUNTS,
                 progress: tqdm | None = None) -> dict:
-    """Median detector time per 640×480 image (s) per method and number of fruits in view."""
+    """Median detector time per 640×480 image (s) per method and number of fruits in view.
+
+    Each trial renders one image per fruit count; the images are then timed round-robin across the counts,
+    ``SPEED_REPEATS`` times each (after one warm-up call), so that the machine's drift from minute to minute
+    falls on every count alike and the ratios between counts are measured side by side. An image's time is
+    the median of its repeats; a count's, the median over the trials.
+    """
     scenario = _scenario_for(base, 0.15, max(counts))
     camera = FruitCamera(scenario, max(counts))
     radius = scenario.fruit.radius_m
-    timings: dict = {method: {} for method in METHODS}
+    detectors = {count: {method: make_detector(method, radius, scenario.perception, _colors(scenario, count))
+                         for method in METHODS} for count in counts}
+    per_image: dict = {method: {count: [] for count in counts} for method in METHODS}
     found: dict = {method: {} for method in METHODS}
-    for count in counts:
-        detectors = {method: make_detector(method, radius, scenario.perception, _colors(scenario, count))
-                     for method in METHODS}
-        samples = {method: [] for method in METHODS}
-        for _ in range(trials):
-            centres = sample_centres_in_view(camera, count, radius, rng, depth_range_m=(3.0, 7.5))
-            camera.place(centres)
-            rgb, depth = camera.render()
-            for method, detector in detectors.items():
-                detector(rgb, depth, camera.intrinsics, camera.X_WC)  # warm caches (ray tables)
-                start = time.perf_counter()
-                detections = detector(rgb, depth, camera.intrinsics, camera.X_WC)
-                samples[method].append(time.perf_counter() - start)
-                found[method].setdefault(str(count), []).append(len(detections))
-            if progress is not None:
-                progress.update(1)
+    for _ in range(trials):
+        images = {}
+        for count in counts:
+            camera.place(sample_centres_in_view(camera, count, radius, rng, depth_range_m=(3.0, 7.5)))
+            images[count] = camera.render()
         for method in METHODS:
-            timings[method][str(count)] = float(np.median(samples[method]))
+            repeats: dict = {count: [] for count in counts}
+            for count in counts:
+                rgb, depth = images[count]
+                detections = detectors[count][method](rgb, depth, camera.intrinsics, camera.X_WC)  # warm-up
+                found[method].setdefault(str(count), []).append(len(detections))
+            for _ in range(SPEED_REPEATS[method]):
+                for count in counts:
+                    rgb, depth = images[count]
+                    start = time.perf_counter()
+                    detectors[count][method](rgb, depth, camera.intrinsics, camera.X_WC)
+                    repeats[count].append(time.perf_counter() - start)
+            for count in counts:
+                per_image[method][count].append(float(np.median(repeats[count])))
+        if progress is not None:
+            progress.update(len(counts))
+    timings = {method: {str(count): float(np.median(per_image[method][count])) for count in counts}
+               for method in METHODS}
     return {"speed": timings, "detections_found": found}
 
 
