@@ -74,6 +74,16 @@ class CutMonitor:
         self._fruit_of = self.dojo.fruit_by_geometry()
         self._last_bump: dict[int, float] = {}
         self._plant = self.dojo.plant
+        # Where each half's origin sits in the plant's position vector (free body: quaternion, then xyz),
+        # for a cheap bounding-sphere test before the exact signed-distance query.
+        self._half_origin_index = np.array([
+            [body.floating_positions_start() + 4 + axis for axis in range(3)]
+            for fruit in self.dojo.fruits for body in (fruit.half_a, fruit.half_b)], dtype=int)
+        self._half_fruit_id = np.repeat([fruit.fruit_id for fruit in self.dojo.fruits], 2)
+        self._half_uncut = np.ones(len(self._half_fruit_id), dtype=bool)
+        blade = self.ninja.blade
+        self._blade_centre_K = np.array([0.0, 0.5 * (blade.y_min + blade.y_max), 0.0])
+        self._blade_half_size = 0.5 * np.array([blade.width, blade.y_max - blade.y_min, blade.thickness])
 
     def install(self, simulator: Simulator) -> None:
         """Make this the simulator's monitor."""
@@ -90,11 +100,25 @@ class CutMonitor:
                 return
 
     # ----------------------------------------------------------------------------------------------
+    def _blade_near_a_fruit(self, plant_context: Context, lookahead: float) -> bool:
+        """Whether any uncut fruit's half is within ``lookahead`` (m) of the blade box (bounding spheres)."""
+        uncut = self._half_uncut
+        if not np.any(uncut):
+            return False
+        origins_W = self._plant.GetPositions(plant_context)[self._half_origin_index]
+        X_WK = self._plant.EvalBodyPoseInWorld(plant_context, self.dojo.katana_body)
+        R_WK = X_WK.rotation().matrix()
+        p_K = (origins_W[uncut] - X_WK.translation()) @ R_WK - self._blade_centre_K
+        outside = np.maximum(np.abs(p_K) - self._blade_half_size, 0.0)
+        return bool(np.min(np.linalg.norm(outside, axis=1)) <= self.dojo.fruit_radius_m + lookahead)
+
     def _monitor(self, root_context: Context) -> EventStatus:
         plant_context = self._plant.GetMyContextFromRoot(root_context)
-        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
         # A blade point moves at most ~10 m/s relative to a fruit: look that far ahead over two steps.
         lookahead = max(0.02, 20.0 * self.time_step_s)
+        if not self._blade_near_a_fruit(plant_context, lookahead):
+            return EventStatus.DidNothing()
+        query = self._plant.get_geometry_query_input_port().Eval(plant_context)
         for pair in query.ComputeSignedDistancePairwiseClosestPoints(lookahead):
             blade_is_a = pair.id_A == self.dojo.blade_geometry
             other = pair.id_B if blade_is_a else pair.id_A
@@ -111,6 +135,7 @@ class CutMonitor:
             if event.outcome == "sliced":
                 self.events.append(event)
                 self.sliced.add(fruit.fruit_id)
+                self._half_uncut[self._half_fruit_id == fruit.fruit_id] = False
                 self.pending = PendingSlice(fruit, event, normal_W, edge_W)
                 return EventStatus.ReachedTermination(None, f"fruit {fruit.fruit_id} sliced")
             last = self._last_bump.get(fruit.fruit_id, -np.inf)

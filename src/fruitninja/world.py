@@ -54,6 +54,7 @@ class Dojo:
     katana_body: RigidBody
     blade_geometry: GeometryId
     fruits: list[FruitBodies]
+    fruit_radius_m: float
 
     def fruit_by_geometry(self) -> dict[GeometryId, FruitBodies]:
         """Map from a half's collision geometry to its fruit."""
@@ -97,7 +98,7 @@ def build_dojo(builder: DiagramBuilder, scenario: Scenario) -> Dojo:
         color = scenario.fruit.colors[fruit_id % len(scenario.fruit.colors)]
         fruits.append(FruitBodies(fruit_id, color, half_a, half_b, geometry_a, geometry_b))
     return Dojo(plant=plant, scene_graph=scene_graph, arm=arm, katana=katana, katana_body=katana_body,
-                blade_geometry=blade_geometry, fruits=fruits)
+                blade_geometry=blade_geometry, fruits=fruits, fruit_radius_m=scenario.fruit.radius_m)
 
 
 def add_arm_controller(builder: DiagramBuilder, dojo: Dojo, ninja: NinjaModel,
