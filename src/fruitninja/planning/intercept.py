@@ -10,6 +10,7 @@ after-the-fact shift (the paper's dt = −0.05 s).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -125,6 +126,11 @@ class InterceptPlanner:
         times, scores = self.score_cut_times(request)
         tried: list[float] = []
         message = "no cut time along the predicted path is within reach"
+        if len(times) == 0 and request.earliest_start_s > request.plan_time_s + 0.05:
+            sooner = dataclasses.replace(request, earliest_start_s=request.plan_time_s)
+            if len(self.score_cut_times(sooner)[0]):
+                message = (f"the fruit is within reach only before the arm is free (at "
+                           f"{request.earliest_start_s:.2f} s)")
         while len(tried) < MAX_INTERCEPT_TIMES:
             t_cut = _best_untried(times, scores, tried)
             if t_cut is None:
