@@ -7,18 +7,28 @@ import gc
 import weakref
 
 import pytest
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import Diagram, LeafSystem
 
 import fruitninja.episode
 from fruitninja.resources import CollectableLeafSystem, shared_ninja_model
 from fruitninja.scenario import load_scenario
 
-FREED = ("MultibodyPlant", "SceneGraph", "SwingPlannerSystem", "OraclePredictor", "PerceptionSystem")
+FREED = ("MultibodyPlant", "SceneGraph", "SwingPlannerSystem", "OraclePredictor", "PerceptionSystem",
+         "ArmController", "GuardedAccelerationCommand", "DirectionKeepingTorqueLimit")
+"""Systems an episode must free; the last three sit inside the arm's controller, a diagram in the diagram."""
+
+
+def every_system(diagram):
+    """The systems of ``diagram`` and of the diagrams inside it."""
+    for system in diagram.GetSystems():
+        yield system
+        if isinstance(system, Diagram):
+            yield from every_system(system)
 
 
 @pytest.mark.parametrize(("text", "systems"), [
-    ("{record_replay: false, perception: {oracle: true}, sim: {duration_s: 1.0}}", 4),  # oracle
-    ("{record_replay: false, sim: {duration_s: 0.3}}", 4),  # camera and perception
+    ("{record_replay: false, perception: {oracle: true}, sim: {duration_s: 1.0}}", 7),  # oracle
+    ("{record_replay: false, sim: {duration_s: 0.3}}", 7),  # camera and perception
 ])
 def test_an_episode_frees_its_diagram_plant_and_systems(monkeypatch, text, systems):
     kept = []
@@ -26,7 +36,7 @@ def test_an_episode_frees_its_diagram_plant_and_systems(monkeypatch, text, syste
 
     def watching(diagram):
         kept.append(weakref.ref(diagram))
-        kept.extend(weakref.ref(system) for system in diagram.GetSystems()
+        kept.extend(weakref.ref(system) for system in every_system(diagram)
                     if type(system).__name__ in FREED)
         release(diagram)
 

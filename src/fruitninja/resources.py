@@ -56,10 +56,14 @@ def release_diagram(diagram: Diagram) -> None:
     """Let ``diagram`` and everything in it be freed once the caller drops its references.
 
     Call it when nothing will use the diagram, its systems or its contexts again. Drops each subsystem's
-    reference-cycle peers and empties the attributes of the systems written in Python (they stay alive,
-    empty, a few kB each: pydrake cannot free them; what they held, planners and their models, goes).
+    reference-cycle peers, at every level of nesting, and empties the attributes of the systems written in
+    Python (they stay alive, empty, a few kB each: pydrake cannot free them; what they held, planners and
+    their models, goes).
     """
     for system in diagram.GetSystems():
+        if isinstance(system, Diagram):
+            # A diagram inside the diagram (the arm's controller) holds its own builder's peers.
+            release_diagram(system)
         attributes = getattr(system, "__dict__", None)
         if attributes is None:
             continue
