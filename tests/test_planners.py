@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import numpy as np
 import pytest
 
 from fruitninja.cutting import cut_requirements
-from fruitninja.launcher import sample_launches
+from fruitninja.launcher import plan_launches, sample_launches
 from fruitninja.planning.registry import make_planner
 from fruitninja.planning.system import evaluate_swing
 from fruitninja.planning.types import FruitPrediction, PlanRequest
@@ -15,16 +18,21 @@ from tests.conftest import oracle_scenario
 SEEDS = range(6)
 
 
-def _request(ninja, seed: int) -> PlanRequest:
-    scenario = oracle_scenario()
+def _request(ninja, seed: int, text: str = "") -> PlanRequest:
     p0 = ninja.katana_pose(ninja.home_q).translation()
-    (launch,) = sample_launches(scenario.launch, 1, p0, np.random.default_rng(seed))
-    return PlanRequest(prediction=launch.prediction(scenario.fruit.radius_m), start_q=ninja.home_q,
+    if not text:
+        scenario = oracle_scenario()
+        (launch,) = sample_launches(scenario.launch, 1, p0, np.random.default_rng(seed))
+        prediction = launch.prediction(scenario.fruit.radius_m)
+    else:  # the fruit an episode of this seed launches, with its kind
+        (launch,) = plan_launches(dataclasses.replace(oracle_scenario(text), seed=seed), p0)
+        prediction = launch.prediction()
+    return PlanRequest(prediction=prediction, start_q=ninja.home_q,
                        earliest_start_s=0.1, plan_time_s=0.0, latest_cut_s=3.7)
 
 
-def _planner(ninja, name: str):
-    scenario = oracle_scenario()
+def _planner(ninja, name: str, text: str = ""):
+    scenario = oracle_scenario(text)
     return make_planner(name, ninja, scenario.planner, cut_requirements(scenario))
 
 
@@ -110,7 +118,6 @@ def test_a_moved_prediction_bends_the_swing_under_way(ninja, solver):
     """Early in a swing, the fruit is predicted 1.5 cm off: the re-plan starts from the arm's state and bends
     the swing under way (it stays close to it at first, no stop and no new approach) so that the edge meets
     the fruit where it is now predicted, within the limits."""
-    import dataclasses
     plan_swing = _planner(ninja, solver)
     blade = ninja.blade
     bent = 0
@@ -144,3 +151,56 @@ def test_a_moved_prediction_bends_the_swing_under_way(ninja, solver):
                                   - evaluate_swing(first, ninja.home_q, t)[0])) for t in early)
         bent += drift < 0.02
     assert bent >= len(SEEDS) // 2, f"only {bent} of {len(SEEDS)} re-plans bent the swing under way"
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_tough_fruit_gets_a_faster_swing_or_a_refusal_naming_the_speeds(ninja, solver):
+    """An apple (200 J/m² flesh and a skin) needs more than the fruit's fall: a faster swing cuts it, at cut
+    times a typical swing would be too slow for. At potato toughness a plan either cuts fast enough or
+    says how fast the cut must be and how fast this arm gets."""
+    apple = _planner(ninja, solver, "fruit: {kind: apple}")
+    for seed in (2, 5, 11):  # cut only by swings faster than a typical one
+        plan = apple(_request(ninja, seed, "fruit: {kind: apple}"))
+        assert plan.success, (seed, plan.message)
+        (cut,) = plan.cuts
+        assert cut.normal_speed_mps >= cut.required_normal_speed_mps > 3.0, seed
+    tough = "fruit: {kind: apple}, cutting: {fracture_toughness_j_m2: 1300}"
+    potato = _planner(ninja, solver, tough)
+    refused = 0
+    for seed in SEEDS:
+        plan = potato(_request(ninja, seed, tough))
+        if plan.success:
+            assert all(c.normal_speed_mps >= c.required_normal_speed_mps for c in plan.cuts), seed
+        else:
+            refused += 1
+            assert re.search(r"needs \d+\.\d m/s along the edge normal; this arm reaches \d+\.\d m/s",
+                             plan.message), (seed, plan.message)
+    assert refused, "at potato toughness some fruit is out of this arm's speed"
+
+
+def test_a_cut_near_a_position_limit_is_slow_enough_there_to_stop_before_it(ninja):
+    """After a cut the arm stops; a joint moving towards its limit at the cut must be able to stop short of
+    it, so the cut's speed bounds narrow towards a near limit (and only towards it)."""
+    from fruitninja.planning.motion import ArmState, longest_stop_s, stop_segment
+    planner = _planner(ninja, "ik")
+    solver, limits = planner.cut_states, planner.limits
+    requirement = cut_requirements(oracle_scenario()).default
+    q = ninja.home_q.copy()
+    q[3] = limits.q_lower[3] + 0.05
+    X_WK = ninja.katana_pose(q)
+    p_KC = np.array([ninja.blade.edge_x, -0.2, 0.0])
+    edge_W = X_WK.rotation().matrix()[:, 0]
+    lower, upper = solver._cut_speed_bounds(q, p_KC, edge_W, ninja.effective_mass(q, p_KC, edge_W), requirement)
+    assert -solver.v_cut[3] < lower[3] < 0.0, "towards the near limit: slower than the cut's speed limit"
+    assert upper[3] > 0.5 * solver.v_cut[3], "away from it: not narrowed by it"
+    for scale in (1.0, 0.5):
+        v = np.zeros_like(q)
+        v[3] = scale * lower[3]
+        v[1] = scale * upper[1]  # another joint fast too: the stop lasts as long as the slowest joint needs
+        assert stop_segment(ArmState(q, v, np.zeros_like(q)), limits, keep_acceleration=False) is not None
+    v = np.zeros_like(q)
+    v[3] = -solver.v_cut[3]
+    v[1] = upper[1]
+    assert stop_segment(ArmState(q, v, np.zeros_like(q)), limits, keep_acceleration=False) is None, \
+        "at the full speed limit the joint could not stop in time (else the narrowing tests nothing)"
+    assert longest_stop_s(solver.v_cut, limits) >= float(np.max(solver.v_cut / limits.a_limit))

@@ -19,7 +19,7 @@ import numpy as np
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import ClarabelSolver, ClpSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
-from fruitninja.planning.motion import MotionLimits
+from fruitninja.planning.motion import MotionLimits, longest_stop_s
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import CutRequirement, FruitPrediction
 
@@ -150,7 +150,7 @@ class CutStateSolver:
 
         The score is the fruit's distance (m) from the blade's sweet spot at home, distances along the
         blade counting 0.4 times, plus a penalty where the fruit is too slow for a swing within the limits
-        to cut it. Times with scores above ``MAX_SCORE_M`` are out of reach and left out.
+        to cut it. Times whose distance is above ``MAX_SCORE_M`` are out of reach and left out.
         """
         first = np.ceil(earliest_s / CUT_TIME_GRID_S - 1e-9)
         last = np.ceil(latest_s / CUT_TIME_GRID_S - 1e-9)
@@ -161,14 +161,16 @@ class CutStateSolver:
         offset = points - self._sweet_spot_W
         along = offset @ self._blade_axis_home_W
         across = offset - np.outer(along, self._blade_axis_home_W)
-        score = np.sqrt(np.sum(across**2, axis=1) + (0.4 * along) ** 2)
-        # Prefer moments when the fruit is fast enough that a swing within the limits can cut it.
+        distance = np.sqrt(np.sum(across**2, axis=1) + (0.4 * along) ** 2)
+        # Prefer moments when the fruit is fast enough that a typical swing cuts it. Only a preference: a
+        # tough fruit can still be cut by a faster swing (the cut state's solve finds out, and says by how
+        # much a swing falls short when none is fast enough), so the distance alone decides what is in reach.
         fruit_speed = np.linalg.norm(prediction.velocity_at(times), axis=1)
         potential = np.hypot(fruit_speed, TYPICAL_BLADE_SPEED_MPS)
         typical_required = requirement.min_normal_speed_mps(TYPICAL_BLADE_MASS_KG)
         shortfall = np.maximum(0.0, SPEED_MARGIN * typical_required - potential)
-        score = score + SPEED_SHORTFALL_PENALTY * shortfall
-        keep = score <= MAX_SCORE_M
+        score = distance + SPEED_SHORTFALL_PENALTY * shortfall
+        keep = distance <= MAX_SCORE_M
         return times[keep], score[keep]
 
     def swing_directions(self, p_cut: np.ndarray, v_fruit: np.ndarray) -> list[np.ndarray]:
@@ -331,7 +333,8 @@ class CutStateSolver:
     def _cut_speed_bounds(self, q: np.ndarray, p_KC: np.ndarray, edge_W: np.ndarray, blade_mass: float,
                           requirement: CutRequirement) -> tuple[np.ndarray, np.ndarray]:
         """Joint velocity bounds (rad/s) for a cut at ``q``: the cut's speed limits, narrowed so the cut's
-        impulse on the arm leaves every joint under ``POST_CUT_SPEED_SHARE`` of its limit.
+        impulse on the arm leaves every joint under ``POST_CUT_SPEED_SHARE`` of its limit and so the arm can
+        stop after the cut before its position limits.
 
         A cut that takes work W from a blade–fruit encounter of reduced mass μ pushes the blade back along
         the edge normal by at most √(2·μ·W) (when it takes all the relative motion there is), and the arm's
@@ -341,7 +344,14 @@ class CutStateSolver:
         impulse = np.sqrt(2.0 * requirement.reduced_mass_kg(blade_mass) * work)
         jump = -impulse * self.ninja.impulse_response(q, p_KC, edge_W)
         after = POST_CUT_SPEED_SHARE * self.ninja.v_max
-        return np.maximum(-self.v_cut, -after - jump), np.minimum(self.v_cut, after - jump)
+        lower, upper = np.maximum(-self.v_cut, -after - jump), np.minimum(self.v_cut, after - jump)
+        # After the cut the arm decelerates uniformly to rest (``motion.stop_segment``): joint j travels
+        # ½·|q̇_j|·T, where T is at most ``longest_stop_s`` whatever the speeds. Towards a position limit, a
+        # joint may only be as fast as lets it stop before the limit.
+        stop_s = longest_stop_s(self.v_cut, self.limits)
+        room_up = np.maximum(self.limits.q_upper - q, 0.0)
+        room_down = np.maximum(q - self.limits.q_lower, 0.0)
+        return np.maximum(lower, -2.0 * room_down / stop_s), np.minimum(upper, 2.0 * room_up / stop_s)
 
     def _solve_cut_ik(self, p_cut: np.ndarray, radius_m: float, edge_direction_W: np.ndarray,
                       guess: np.ndarray, start_q: np.ndarray) -> np.ndarray | None:

@@ -239,6 +239,14 @@ def stop_segment(start: ArmState, limits: MotionLimits, keep_acceleration: bool 
                    coefficients[i])
 
 
+def longest_stop_s(v_cap: np.ndarray, limits: MotionLimits) -> float:
+    """The longest uniform-deceleration stop (s) ``stop_segment`` takes from joint speeds within ±``v_cap``
+    (rad/s): the first duration it tries that lets every joint decelerate within its acceleration limit."""
+    needed = max(float(np.max(np.abs(v_cap) / limits.a_limit)), 0.05)
+    longer = DURATION_GRID_S[DURATION_GRID_S >= needed - 1e-9]
+    return float(longer[0]) if len(longer) else needed
+
+
 def swing_from_rest(rest_q: np.ndarray, end_q: np.ndarray, end_v: np.ndarray,
                     limits: MotionLimits) -> tuple[Segment, ...] | None:
     """The quickest swing from rest at ``rest_q`` into (``end_q``, ``end_v``): one cubic, or a backswing.
