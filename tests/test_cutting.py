@@ -285,3 +285,100 @@ def test_cut_requirements_give_every_kind_its_middle_cut_and_the_scenario_its_de
     assert len(energies) == len(fruit_kind_names()), "each kind has its own requirement"
     tougher = cut_requirements(oracle_scenario("fruit: {kind: apple}, cutting: {fracture_toughness_j_m2: 900}"))
     assert tougher.default.cut_energy_j > requirements.default.cut_energy_j / 2.0 * 1.5
+
+
+def test_the_pieces_leave_apart_and_spinning_as_configured_and_the_cut_costs_exactly_its_energy(ninja):
+    """A fast cut has energy to spare: the pieces then leave at the configured speeds, 2·separation apart
+    along the blade plane's normal and 2·spin relative spin about the axis across the plane's normal and
+    the edge, and all the kinetic energy lost is the cut's (the separation is paid from the work taken)."""
+    separation, spin = 0.7, 5.0
+    rig = StillBladeRig(ninja, f"cutting: {{separation_speed_mps: {separation}, spin_radps: {spin}}}")
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01) + 0.02 * rig.normal_W
+    set_fruit_state(rig.dojo.plant, rig.context, rig.fruit, start, -8.0 * rig.edge_W)
+    rig.simulator.Initialize()
+    assert rig.monitor.advance_to_contact(rig.simulator, 0.12)
+    plant = rig.dojo.plant
+    before = plant.CalcKineticEnergy(rig.context)
+    fruit_energy = 0.5 * rig.fruit.spec.mass_kg * float(rig.body_state(rig.fruit.body)[1] @ rig.body_state(
+        rig.fruit.body)[1])
+    event = rig.monitor.apply_pending(rig.simulator)
+    assert event.outcome == "sliced" and event.energy_margin_j > 1.0, "energy to spare"
+    # The cut fruit's body flies on unseen with its energy; the arm and the pieces lost exactly E_cut.
+    lost = before - (plant.CalcKineticEnergy(rig.context) - fruit_energy)
+    assert lost == pytest.approx(event.cut_energy_j, rel=1e-3)
+    assert event.kinetic_energy_before_j - event.kinetic_energy_after_j == pytest.approx(lost, rel=1e-3)
+    pieces = [p for p in rig.pieces() if p.in_play]
+    bodies = [rig.dojo.piece_slots[p.slot] for p in pieces]
+    (com_a, v_a), (com_b, v_b) = (rig.body_state(b) for b in bodies)
+    outward = np.sign((com_b - com_a) @ rig.normal_W)
+    assert (v_b - v_a) @ rig.normal_W * outward == pytest.approx(2.0 * separation, rel=1e-3)
+    # No other relative motion of the centres: only the parent's motion, the impulse and the push.
+    relative = v_b - v_a
+    assert np.linalg.norm(relative - (relative @ rig.normal_W) * rig.normal_W) < 1e-3
+    axis = np.cross(rig.normal_W, rig.edge_W)
+    axis = axis / np.linalg.norm(axis)
+    w_a, w_b = (plant.EvalBodySpatialVelocityInWorld(rig.context, b).rotational() for b in bodies)
+    assert abs((w_b - w_a) @ axis) == pytest.approx(2.0 * spin, rel=0.1)
+    assert np.linalg.norm(w_a) > 0.5 * spin * min(p.shape.mass.mass_kg for p in pieces) / rig.fruit.spec.mass_kg
+    # The spin is a torque pair: the pieces' angular momentum about their common centre stays the parent's
+    # (none: the fruit was thrown without spin).
+    masses = [b.get_mass(rig.context) for b in bodies]
+    centre = (masses[0] * com_a + masses[1] * com_b) / sum(masses)
+    momentum = np.zeros(3)
+    for body, mass, com, velocity in zip(bodies, masses, (com_a, com_b), (v_a, v_b), strict=True):
+        X = plant.EvalBodyPoseInWorld(rig.context, body)
+        w = plant.EvalBodySpatialVelocityInWorld(rig.context, body).rotational()
+        inertia = body.CalcSpatialInertiaInBodyFrame(rig.context).Shift(
+            body.CalcCenterOfMassInBodyFrame(rig.context)).CalcRotationalInertia().CopyToFullMatrix3()
+        R = X.rotation().matrix()
+        momentum += R @ inertia @ R.T @ w + mass * np.cross(com - centre, velocity)
+    parent_linear = sum(m * v for m, v in zip(masses, (v_a, v_b), strict=True))
+    assert np.linalg.norm(momentum - np.cross(np.zeros(3), parent_linear)) < 1e-3 * sum(masses) * 8.0 * rig.radius
+
+
+def test_too_thin_a_slice_is_a_bump_naming_its_mass(ninja, monkeypatch):
+    """A blade meeting the fruit near its side cuts off a cap of a few percent of it (here 39 g of 1.41 kg);
+    with the least piece raised to 5% of the fruit that is too thin a slice: a bump that names the mass."""
+    import fruitninja.cutting
+    monkeypatch.setattr(fruitninja.cutting, "MIN_PIECE_MASS_FRACTION", 0.05)
+    rig = StillBladeRig(ninja)
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01) + 0.97 * rig.radius * rig.normal_W
+    rig.throw(start, -8.0 * rig.edge_W, 0.06)
+    events = rig.events()
+    assert events and not rig.sliced() and not rig.pieces()
+    event = events[0]
+    assert event.outcome == "bumped" and event.reason.startswith("too thin a slice to cut off ("), event.reason
+    grams = float(event.reason.split("(")[1].split(" g")[0])
+    assert 20.0 < grams < 1000 * 0.05 * rig.fruit.spec.mass_kg
+
+
+def test_piece_ids_count_their_generations():
+    """Piece ids number a binary tree: 0 the fruit, 1–2 its halves, 3–6 theirs."""
+    from fruitninja.cutting import piece_generation
+    assert [piece_generation(i) for i in range(8)] == [0, 1, 1, 2, 2, 2, 2, 3]
+
+
+def test_the_cut_log_is_named_for_the_diagram_s_readers():
+    builder = DiagramBuilder()
+    log = add_cut_log(builder)
+    assert log.get_name() == "cut_log"
+    assert log.GetOutputPort("cut_events") is not None
+
+
+@pytest.mark.parametrize("spin", [40.0, -40.0])
+def test_the_fruit_s_spin_counts_in_the_relative_velocity_at_the_contact(ninja, spin):
+    """Thrown at 6 m/s onto the edge and spinning at 40 rad/s about the blade's normal, the fruit's surface
+    at the contact moves 3 m/s along the blade: the relative velocity meets the edge 26.6° off its normal."""
+    from pydrake.multibody.math import SpatialVelocity
+    rig = StillBladeRig(ninja)
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01)
+    set_fruit_state(rig.dojo.plant, rig.context, rig.fruit, start, -6.0 * rig.edge_W)
+    rig.dojo.plant.SetFreeBodySpatialVelocity(rig.context, rig.fruit.body,
+                                              SpatialVelocity(spin * rig.normal_W, -6.0 * rig.edge_W))
+    rig.simulator.Initialize()
+    assert rig.monitor.advance_to_contact(rig.simulator, 0.05)
+    event = rig.monitor.apply_pending(rig.simulator)
+    surface = spin * rig.radius
+    assert event.edge_angle_deg == pytest.approx(math.degrees(math.atan2(abs(surface), 6.0)), abs=1.5)
+    assert event.relative_speed_mps == pytest.approx(math.hypot(6.0, surface), rel=0.03)
+    assert event.normal_speed_mps == pytest.approx(6.0, rel=0.03)
