@@ -7,9 +7,10 @@ acceleration (a re-target continues the motion without a jump); the end is at re
 found clear. With the duration fixed every constraint is linear in the control points: the speed and
 acceleration limits bound the control points of the spline's derivatives (by the convex-hull property of
 B-splines, the whole curve then keeps them), so with the path-energy cost the problem is a convex QP,
-solved by Clarabel in a few milliseconds. The segment chain the search found (``ik``'s swing) is the
-initial guess and the fallback: a spline that would pass too close to a fruit is pulled towards the chain
-where it strays, once; if it still fails a check the chain is used and the plan says so.
+solved by Clarabel in a few milliseconds (an interior-point method: it takes no initial guess). The
+segment chain the search found (``ik``'s swing) is the fallback: a spline that would pass too close to a
+fruit is pulled towards the chain where it strays, once; if it still fails a check the chain is used and
+the plan says so.
 """
 
 from __future__ import annotations
@@ -17,7 +18,6 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from pydrake.math import BsplineBasis
 from pydrake.planning import KinematicTrajectoryOptimization
 from pydrake.solvers import ClarabelSolver
 from pydrake.trajectories import BsplineTrajectory
@@ -137,7 +137,6 @@ class KtoPlanner(WavePlanner):
             bound = np.repeat(limit, D.shape[0])
             prog.AddLinearConstraint(np.kron(np.eye(n), D), -bound, bound, flat)
         trajopt.AddPathEnergyCost(1.0)
-        trajopt.SetInitialGuess(_fit_guess(trajopt.basis(), chain, chain_start_s - spline_start_s, duration))
         result = self._solver.Solve(prog, None, None)
         if not result.is_success():
             return None
@@ -173,16 +172,3 @@ def derivative_matrix(count: int, order: int) -> np.ndarray:
         derivative = BsplineTrajectory(basis, unit).MakeDerivative(order)
         columns.append([float(p[0, 0]) for p in derivative.control_points()])
     return np.array(columns).T
-
-
-def _fit_guess(basis: BsplineBasis, chain, offset_s: float, duration: float) -> BsplineTrajectory:
-    """A B-spline on ``basis`` (scaled to ``duration``) fitted by least squares to the chain, which starts
-    ``offset_s`` into the spline (held before, and after its end), for the solver's initial guess."""
-    knots = np.asarray(basis.knots()) * duration
-    scaled = BsplineBasis(basis.order(), knots)
-    times = np.linspace(0.0, duration, 4 * basis.num_basis_functions())
-    values = np.column_stack([chain.value(float(np.clip(t - offset_s, 0.0, chain.end_time())))[:, 0] for t in times])
-    design = np.array([[scaled.EvaluateBasisFunctionI(i, t) for i in range(scaled.num_basis_functions())]
-                       for t in times])
-    control, *_ = np.linalg.lstsq(design, values.T, rcond=None)
-    return BsplineTrajectory(scaled, [row[:, None] for row in control])
