@@ -156,3 +156,46 @@ def test_a_malformed_scheduler_address_is_refused(address, capsys):
     with pytest.raises(SystemExit):
         engine_from_options(None, address, None)
     assert "--scheduler" in capsys.readouterr().err
+
+
+def write_pid_and_wait(folder: str, x: int) -> dict:
+    """A job that says which process runs it, then outlasts any test."""
+    import time
+    Path(folder, f"worker{x}.pid").write_text(str(os.getpid()))
+    time.sleep(120)
+    return {"value": x}
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs Linux's prctl and /proc")
+def test_local_workers_end_when_their_study_is_killed_outright(tmp_path):
+    """A study killed with SIGKILL runs no clean-up: its pool's workers must not stay behind, orphaned."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    script = ("import sys; from pathlib import Path; sys.path.insert(0, sys.argv[2]);\n"
+              "from fruitninja.bench.executor import Job, JsonlLog, LocalPool, run_jobs\n"
+              "from tests.test_bench_executor import write_pid_and_wait\n"
+              "run_jobs([Job(key={'x': 0}, args=(sys.argv[1], 0))], write_pid_and_wait,\n"
+              "         JsonlLog(Path(sys.argv[1]) / 'results.jsonl'), workers=1)\n")
+    root = str(Path(__file__).resolve().parent.parent)
+    study = subprocess.Popen([sys.executable, "-c", script, str(tmp_path), root])
+    pid_file = tmp_path / "worker0.pid"
+    deadline = time.monotonic() + 60
+    while not pid_file.exists() and time.monotonic() < deadline and study.poll() is None:
+        time.sleep(0.1)
+    assert pid_file.exists(), "the worker started its job"
+    worker = int(pid_file.read_text())
+    study.send_signal(signal.SIGKILL)
+    study.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f"/proc/{worker}/status").read_text()
+        except FileNotFoundError:
+            return  # gone
+        if "\nState:\tZ" in state:
+            return  # ended; only its process-table entry waits to be reaped
+        time.sleep(0.1)
+    os.kill(worker, signal.SIGKILL)
+    pytest.fail("the worker outlived its killed study")

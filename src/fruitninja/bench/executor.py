@@ -27,6 +27,7 @@ import multiprocessing
 import os
 import signal
 import socket
+import sys
 import time
 import traceback
 from abc import ABC, abstractmethod
@@ -145,9 +146,25 @@ class RunOutcome:
         return self.written / self.elapsed_s / max(self.workers, 1)
 
 
-def _ignore_sigint() -> None:
+PR_SET_PDEATHSIG = 1
+"""Linux ``prctl`` option: the signal a process gets when its parent dies."""
+
+
+def _worker_setup(parent_pid: int) -> None:
+    """A local pool worker's start: Ctrl-C is left to the parent, and the worker ends with its parent."""
     # Ctrl-C goes to the whole process group; the parent alone decides what to do with it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A parent killed outright (SIGKILL, out of memory) runs no clean-up; without this its workers would
+    # finish their episode and then idle for ever, orphaned.
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        except (OSError, AttributeError):
+            return
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(1)
 
 
 def _call(function: Callable[..., dict], args: tuple) -> dict:
@@ -271,7 +288,7 @@ class LocalPool(Engine):
     def _new_pool(self, jobs: int) -> futures.ProcessPoolExecutor:
         return futures.ProcessPoolExecutor(max_workers=max(1, min(self._workers, jobs)),
                                            mp_context=multiprocessing.get_context("spawn"),
-                                           initializer=_ignore_sigint)
+                                           initializer=_worker_setup, initargs=(os.getpid(),))
 
     def results(self, function: Callable[..., dict], jobs: list[Job]) -> Iterator[tuple[Job, dict]]:
         pending = list(jobs)
