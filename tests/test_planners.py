@@ -173,7 +173,7 @@ def test_a_tough_fruit_gets_a_faster_swing_or_a_refusal_naming_the_speeds(ninja,
             assert all(c.normal_speed_mps >= c.required_normal_speed_mps for c in plan.cuts), seed
         else:
             refused += 1
-            assert re.search(r"needs \d+\.\d m/s along the edge normal; this arm reaches \d+\.\d m/s",
+            assert re.search(r"needs \d+\.\d m/s along the edge normal(;| and) this arm reaches \d+\.\d m/s",
                              plan.message), (seed, plan.message)
     assert refused, "at potato toughness some fruit is out of this arm's speed"
 

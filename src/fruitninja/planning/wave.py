@@ -577,6 +577,11 @@ class PlanningRound:
         notes = self.notes.get(fruit_id, {})
         for category in REASON_ORDER:
             if category in notes:
+                if category == "time" and fruit_id in self.speed_shortfall:
+                    # A tough fruit: the cut times fast enough come too soon, the others are too slow.
+                    reach, need = self.speed_shortfall[fruit_id]
+                    return (f"{notes[category]} where a cut is fast enough; elsewhere it needs {need:.1f} m/s "
+                            f"along the edge normal and this arm reaches {reach:.1f} m/s")
                 return notes[category]
         return "no cut time along its predicted path is within reach"
 
