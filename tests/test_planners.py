@@ -164,17 +164,19 @@ def test_a_tough_fruit_gets_a_faster_swing_or_a_refusal_naming_the_speeds(ninja,
         assert plan.success, (seed, plan.message)
         (cut,) = plan.cuts
         assert cut.normal_speed_mps >= cut.required_normal_speed_mps > 3.0, seed
-    tough = "fruit: {kind: apple}, cutting: {fracture_toughness_j_m2: 1300}"
-    potato = _planner(ninja, solver, tough)
     refused = 0
-    for seed in SEEDS:
-        plan = potato(_request(ninja, seed, tough))
-        if plan.success:
-            assert all(c.normal_speed_mps >= c.required_normal_speed_mps for c in plan.cuts), seed
-        else:
-            refused += 1
-            assert re.search(r"needs \d+\.\d m/s along the edge normal(;| and) this arm reaches \d+\.\d m/s",
-                             plan.message), (seed, plan.message)
+    for tough, seeds in (("fruit: {kind: apple}, cutting: {fracture_toughness_j_m2: 1300}", SEEDS),
+                         # the default fruit at potato toughness: its cut's push alone is more than the arm takes
+                         ("cutting: {fracture_toughness_j_m2: 1300}", SEEDS[:2])):
+        potato = _planner(ninja, solver, tough)
+        for seed in seeds:
+            plan = potato(_request(ninja, seed, tough))
+            if plan.success:
+                assert all(c.normal_speed_mps >= c.required_normal_speed_mps for c in plan.cuts), seed
+            else:
+                refused += 1
+                assert re.search(r"needs \d+\.\d m/s along the edge normal(;| and) this arm reaches \d+\.\d m/s",
+                                 plan.message), (seed, plan.message)
     assert refused, "at potato toughness some fruit is out of this arm's speed"
 
 

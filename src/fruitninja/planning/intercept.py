@@ -131,6 +131,9 @@ class CutStateSolver:
         self.limits = limits
         self.target_blade_speed_mps = target_blade_speed_mps
         self.v_cut = CUT_VELOCITY_SHARE * limits.v_limit
+        # Set by the last cut-state solve that found the blade fast enough but the cut's push more than the
+        # arm's speed limits can take (see ``_cut_velocity``): why it returned nothing.
+        self.push_too_hard = False
         self._snopt = SnoptSolver()
         self._ik_options = SolverOptions()
         # The constraints are met to SNOPT's default feasibility tolerance; the travel cost needs no more
@@ -193,6 +196,7 @@ class CutStateSolver:
 
         The configuration is the one nearest ``reference_q`` (rad; default home) in joint travel time.
         """
+        self.push_too_hard = False
         reference_q = self.ninja.home_q if reference_q is None else np.asarray(reference_q, dtype=float)
         p_cut = prediction.position_at(t_cut)
         v_fruit = prediction.velocity_at(t_cut)
@@ -415,8 +419,11 @@ class CutStateSolver:
         edge_W = R_WK[:, 0]
         blade_mass = ninja.effective_mass(q, p_KC, edge_W)
         lower, upper = self._cut_speed_bounds(q, p_KC, edge_W, blade_mass, requirement)
-        if np.any(lower > upper):
-            return None
+        takes_the_push = not np.any(lower > upper)
+        if not takes_the_push:
+            # No joint velocity leaves room for the cut's push. Find how fast the blade could go all the
+            # same: a cut too slow is refused with both speeds, a cut fast enough for its push.
+            lower, upper = -self.v_cut, self.v_cut
         lp.AddBoundingBoxConstraint(np.concatenate([lower, [0.0]]), np.concatenate([upper, [np.inf]]), x)
         result = self._lp_solver.Solve(lp, None, None)
         if not result.is_success() or result.GetSolution(x)[-1] < 1e-3:
@@ -429,8 +436,12 @@ class CutStateSolver:
         needed = (SPEED_MARGIN * required + float(v_fruit @ edge_W)) / along if along > 1e-3 else np.inf
         speed = min(max(self.target_blade_speed_mps, needed), fastest)
         qdot = qdot_fastest * (speed / fastest)
-        return self._cut_state(q, p_cut, v_fruit, t_cut, requirement, qdot, p_KC, jacobian, edge_W, blade_mass,
-                               required)
+        cut = self._cut_state(q, p_cut, v_fruit, t_cut, requirement, qdot, p_KC, jacobian, edge_W, blade_mass,
+                              required)
+        if not takes_the_push and cut.normal_speed_mps >= required:
+            self.push_too_hard = True
+            return None
+        return cut
 
     @staticmethod
     def _cut_state(q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, t_cut: float,

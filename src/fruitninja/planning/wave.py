@@ -635,8 +635,12 @@ class PlanningRound:
         (candidate, reason category, reason, (reached, needed) normal speeds when too slow)."""
         planner = self.planner
         requirement = planner.requirements.for_prediction(fruit)
+        planner.cut_states.push_too_hard = False
         cut = solve(requirement)
         if cut is None:
+            if planner.cut_states.push_too_hard:
+                return (None, "reach", f"its cut ({requirement.cut_energy_j:.0f} J) would push the arm past its "
+                        "speed limits", None)
             return None, "reach", "no arm configuration puts the blade on its path", None
         if cut.normal_speed_mps < cut.required_normal_speed_mps:
             return None, "speed", "", (cut.normal_speed_mps, cut.required_normal_speed_mps)
