@@ -382,3 +382,37 @@ def test_the_fruit_s_spin_counts_in_the_relative_velocity_at_the_contact(ninja, 
     assert event.edge_angle_deg == pytest.approx(math.degrees(math.atan2(abs(surface), 6.0)), abs=1.5)
     assert event.relative_speed_mps == pytest.approx(math.hypot(6.0, surface), rel=0.03)
     assert event.normal_speed_mps == pytest.approx(6.0, rel=0.03)
+
+
+def test_a_cut_with_little_energy_to_spare_pushes_the_pieces_apart_only_with_what_is_left(ninja):
+    """Just fast enough: the cut takes E_cut, and the pieces get only the few tenths of a joule left over,
+    so they part slower than the configured 2·separation; the kinetic energy lost is still exactly E_cut."""
+    separation = 0.6
+    probe = StillBladeRig(ninja, f"cutting: {{separation_speed_mps: {separation}, spin_radps: 0.0}}")
+    start = probe.edge_point_W + probe.edge_W * (probe.radius + 0.01)
+    probe.throw(start, -6.0 * probe.edge_W, 0.05)
+    (first,) = [e for e in probe.events() if e.outcome == "sliced"]
+    mu = first.blade_mass_kg * probe.fruit.spec.mass_kg / (first.blade_mass_kg + probe.fruit.spec.mass_kg)
+    speed = math.sqrt(2.0 * 1.03 * first.cut_energy_j / mu)  # 3% more than the cut takes
+    rig = StillBladeRig(ninja, f"cutting: {{separation_speed_mps: {separation}, spin_radps: 0.0}}")
+    set_fruit_state(rig.dojo.plant, rig.context, rig.fruit, start, -speed * rig.edge_W)
+    rig.simulator.Initialize()
+    assert rig.monitor.advance_to_contact(rig.simulator, 0.12)
+    plant = rig.dojo.plant
+    before = plant.CalcKineticEnergy(rig.context)
+    v_fruit = rig.body_state(rig.fruit.body)[1]
+    fruit_energy = 0.5 * rig.fruit.spec.mass_kg * float(v_fruit @ v_fruit)
+    event = rig.monitor.apply_pending(rig.simulator)
+    assert event.outcome == "sliced" and 0.0 < event.energy_margin_j < 0.1 * event.cut_energy_j
+    available = 0.5 * mu * event.normal_speed_mps**2
+    assert event.work_j == pytest.approx(available, rel=1e-3), "all the relative motion's energy is taken"
+    lost = before - (plant.CalcKineticEnergy(rig.context) - fruit_energy)
+    assert lost == pytest.approx(event.cut_energy_j, rel=2e-3)
+    bodies = rig.piece_bodies()
+    (com_a, v_a), (com_b, v_b) = (rig.body_state(b) for b in bodies)
+    parting = abs((v_b - v_a) @ rig.normal_W)
+    assert 0.05 < parting < 2.0 * separation * 0.95
+    # What parts them is what was left: ½·μ_pieces·(parting speed)² = available − E_cut.
+    m_a, m_b = (b.get_mass(rig.context) for b in bodies)
+    left = 0.5 * (m_a * m_b / (m_a + m_b)) * parting**2
+    assert left == pytest.approx(available - event.cut_energy_j, rel=0.02)
