@@ -206,3 +206,35 @@ def test_a_cut_near_a_position_limit_is_slow_enough_there_to_stop_before_it(ninj
     assert stop_segment(ArmState(q, v, np.zeros_like(q)), limits, keep_acceleration=False) is None, \
         "at the full speed limit the joint could not stop in time (else the narrowing tests nothing)"
     assert longest_stop_s(solver.v_cut, limits) >= float(np.max(solver.v_cut / limits.a_limit))
+
+
+def test_a_plan_that_asks_to_be_consulted_again_is_replanned_then(ninja):
+    """A plan may leave a decision for later (``replan_at_s``: a pending swing, a wait for a surer
+    prediction, the next swing of a sequence). Even when nothing else changes (the same predictions, no
+    knock) the planner system plans again at that time, and not before."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from fruitninja.planning.system import SwingPlannerSystem
+    from fruitninja.planning.wave import ChainPlanner
+
+    scenario = oracle_scenario()
+    asked_at = []
+
+    class AskingAgain(ChainPlanner):
+        def __call__(self, request):
+            asked_at.append(request.plan_time_s)
+            plan = super().__call__(request)
+            if len(asked_at) == 1:
+                plan.replan_at_s = request.plan_time_s + 0.2
+            return plan
+
+    planner = AskingAgain(ninja, scenario.planner, cut_requirements(scenario))
+    system = SwingPlannerSystem(planner, ninja.home_q, scenario.planner, latest_cut_s=3.7)
+    context = system.CreateDefaultContext()
+    prediction = _request(ninja, 0).prediction
+    system.GetInputPort("predictions").FixValue(context, AbstractValue.Make([prediction]))
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.5)
+    assert len(asked_at) == 2, asked_at
+    assert asked_at[1] == pytest.approx(asked_at[0] + 0.2, abs=scenario.planner.period_s + 1e-9)
