@@ -416,3 +416,53 @@ def test_a_cut_with_little_energy_to_spare_pushes_the_pieces_apart_only_with_wha
     m_a, m_b = (b.get_mass(rig.context) for b in bodies)
     left = 0.5 * (m_a * m_b / (m_a + m_b)) * parting**2
     assert left == pytest.approx(available - event.cut_energy_j, rel=0.02)
+
+
+def test_when_piece_bodies_run_short_a_cut_piece_gives_its_own_body_and_then_the_lowest_piece_s(ninja, monkeypatch):
+    """With three piece bodies: the fruit's two halves take two; cutting one half again needs two more, the
+    free one and the body of the half being cut (it leaves the simulation), so its sibling stays in play.
+    Cutting a third time, with no body free, retires the lowest piece in play for it."""
+    import fruitninja.world
+    monkeypatch.setattr(fruitninja.world, "PIECE_SLOT_LIMIT", 3)
+    from pydrake.multibody.math import SpatialVelocity
+    rig = StillBladeRig(ninja, "cutting: {max_generations: 3}")
+    assert len(rig.dojo.piece_slots) == 3
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01) + 0.03 * rig.normal_W
+    rig.throw(start, -6.0 * rig.edge_W, 0.06)
+    plant = rig.dojo.plant
+
+    def throw_back(piece, height_m):
+        body = rig.dojo.piece_slots[piece.slot]
+        X = plant.EvalBodyPoseInWorld(rig.context, body)
+        shift = rig.edge_point_W + rig.edge_W * (piece.shape.bounding_radius_m + 0.01) - X.translation()
+        plant.SetFreeBodyPose(rig.context, body, type(X)(X.rotation(), X.translation() + shift))
+        plant.SetFreeBodySpatialVelocity(rig.context, body, SpatialVelocity(np.zeros(3), -6.0 * rig.edge_W))
+        for other in rig.pieces():
+            if other.in_play and other is not piece:  # out of the way, at a known height
+                other_body = rig.dojo.piece_slots[other.slot]
+                Y = plant.EvalBodyPoseInWorld(rig.context, other_body)
+                plant.SetFreeBodyPose(rig.context, other_body, type(Y)(Y.rotation(), np.array([3.0, 3.0, height_m])))
+                plant.SetFreeBodySpatialVelocity(rig.context, other_body, SpatialVelocity(np.zeros(3), np.zeros(3)))
+                height_m += 1.0
+        rig.monitor.advance(rig.simulator, rig.simulator.get_context().get_time() + 0.06)
+
+    halves = [p for p in rig.pieces() if p.in_play]
+    big = max(halves, key=lambda p: p.shape.mass.mass_kg)
+    sibling = next(p for p in halves if p is not big)
+    throw_back(big, 1.0)
+    sliced = [e for e in rig.events() if e.outcome == "sliced"]
+    assert [e.piece_id for e in sliced] == [0, big.piece_id]
+    in_play = {p.piece_id for p in rig.pieces() if p.in_play}
+    assert in_play == {sibling.piece_id, 2 * big.piece_id + 1, 2 * big.piece_id + 2}, "the sibling stays in play"
+    assert len({p.slot for p in rig.pieces() if p.in_play}) == 3
+    # No body free now: cutting a quarter retires the lowest piece in play that is not being cut.
+    quarter = max((p for p in rig.pieces() if p.in_play and p.generation == 2), key=lambda p: p.shape.mass.mass_kg)
+    throw_back(quarter, 1.0)
+    events = [e for e in rig.events() if e.piece_id == quarter.piece_id]
+    assert events and events[0].outcome == "sliced", events
+    pieces = rig.pieces()
+    in_play = [p for p in pieces if p.in_play]
+    assert len(in_play) == 3 and len({p.slot for p in in_play}) == 3
+    assert {2 * quarter.piece_id + 1, 2 * quarter.piece_id + 2} <= {p.piece_id for p in in_play}
+    retired = [p for p in pieces if not p.in_play and p.piece_id not in (0, big.piece_id, quarter.piece_id)]
+    assert len(retired) == 1, "one piece gave its body"

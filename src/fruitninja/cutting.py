@@ -577,16 +577,11 @@ class CutMonitor:
         plant.SetVelocities(context, self.dojo.arm, v_arm_after)
 
         pieces = list(self.log.pieces(root_context))
-        slots, retired = self._take_slots(root_context, pieces, 2, context)
         hidden, shown = [], []
         scene_graph = self.dojo.scene_graph
         ids = _geometry_ids(scene_graph, scene_graph.GetMyContextFromRoot(root_context))
-        for old in retired:
-            retire_piece(self.dojo, root_context, old.slot, tuple(ids[g] for g in old.visual_ids))
-            hidden += [ids[g] for g in old.visual_ids]
-            pieces[pieces.index(old)] = replace(old, in_play=False)
-            park_piece_body(self.dojo, context, old.slot)
-        # The piece that was cut leaves the simulation (its body flies on, touched and seen by nothing).
+        # The fruit or piece that was cut leaves the simulation: a whole fruit's body flies on, touched and
+        # seen by nothing; a piece's body is free for one of the new pieces.
         if target.piece is None:
             retire_object_geometry(self.dojo, root_context, target.fruit)
             hidden += list(scene_graph.model_inspector().GetGeometries(
@@ -596,6 +591,12 @@ class CutMonitor:
             retire_piece(self.dojo, root_context, target.piece.slot, visuals)
             hidden += list(visuals)
             pieces[pieces.index(target.piece)] = replace(target.piece, in_play=False)
+        slots, retired = self._take_slots(root_context, pieces, 2, context)
+        for old in retired:
+            retire_piece(self.dojo, root_context, old.slot, tuple(ids[g] for g in old.visual_ids))
+            hidden += [ids[g] for g in old.visual_ids]
+            pieces[pieces.index(old)] = replace(old, in_play=False)
+            park_piece_body(self.dojo, context, old.slot)
         spec = target.fruit.spec
         for index, (slot, shape, offset, (v_piece, w_piece)) in enumerate(
                 zip(slots, shapes, offsets, states, strict=True)):
