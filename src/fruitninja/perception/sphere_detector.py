@@ -583,7 +583,8 @@ class SphereDetector:
         mean = (sums(points_C) / sums.pixels).T
         r = self._largest_radius
         depth = mean[:, 2] + r / 3.0
-        disc = disc_pixels(k, r, np.maximum(depth, 1e-6), mean[:, 2] / np.maximum(np.linalg.norm(mean, axis=1), 1e-9))
+        cos_off_axis = np.maximum(mean[:, 2] / np.maximum(np.linalg.norm(mean, axis=1), 1e-9), 1e-6)
+        disc = disc_pixels(k, r, np.maximum(depth, 1e-6), cos_off_axis)
         crowded = np.flatnonzero(sums.pixels > SPLIT_AREA_RATIO * disc)
         if len(crowded) == 0:
             return blob, border, bomb, kind, confidence, roundness
