@@ -238,3 +238,20 @@ def test_a_plan_that_asks_to_be_consulted_again_is_replanned_then(ninja):
     simulator.AdvanceTo(0.5)
     assert len(asked_at) == 2, asked_at
     assert asked_at[1] == pytest.approx(asked_at[0] + 0.2, abs=scenario.planner.period_s + 1e-9)
+
+
+def test_a_swing_starting_as_the_next_consultation_plans_is_judged_now(ninja):
+    """A swing is left pending only when the next consultation can still change it. One that starts just
+    as the next consultation's arm state is taken is under way for it (re-targeted, never judged again), so
+    an unsure prediction gets its commitment judged now: it waits, or commits with the reason written."""
+    import dataclasses
+    planner = _planner(ninja, "ik")
+    request = _request(ninja, 0)
+    unsure = dataclasses.replace(request.prediction, covariance=np.diag([0.05**2] * 3 + [0.3**2] * 3))
+    later = dataclasses.replace(request, prediction=unsure, decide_again_s=0.0)
+    pending = planner(dataclasses.replace(later, decide_again_s=request.earliest_start_s - 1.0))
+    assert pending.success
+    pending = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s - 0.01))
+    assert pending.success and not pending.commit and pending.purpose == "swing", "still pending: judged later"
+    judged = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s))
+    assert judged.purpose == "wait" or judged.commit, (judged.purpose, judged.commit, judged.message)

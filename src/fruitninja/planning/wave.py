@@ -114,6 +114,13 @@ MEMO_ENTRIES = 4000
 MAX_BUILD_ROUNDS = 3
 """Searches per plan: a first swing that fails the torque check is excluded and the search runs again."""
 
+PENDING_MARGIN_S = 1e-3
+"""A swing is left pending for the next consultation only when it starts this long (s) after the arm state
+that consultation plans from."""
+
+REACHABLE_LATER_TRIES = 4
+"""Cut times ``reachable_later`` tries before it answers no (each costs a cut-state solve)."""
+
 REASON_ORDER = ("conflict", "time", "tail", "torque", "angle", "reach", "none")
 """Which reason a plan gives for a fruit it cannot cut, when several apply (most telling first)."""
 
@@ -284,7 +291,9 @@ class WavePlanner:
         request = problem.request
         if not problem.start.resting or not np.isfinite(request.decide_again_s):
             return plan
-        if plan.start_time_s >= request.decide_again_s:
+        # Pending only when the next consultation can still change it: a swing starting when (or just as)
+        # that consultation's arm state is taken is already under way for it, so it is judged now.
+        if plan.start_time_s > request.decide_again_s + PENDING_MARGIN_S:
             if not first.confidence.fits:
                 plan.replan_at_s = min(_finite_or(plan.replan_at_s, np.inf),
                                        plan.start_time_s - problem.replan_lead_s)
@@ -596,17 +605,30 @@ class PlanningRound:
 
     def reachable_later(self, fruit: FruitPrediction, start_after_s: float) -> bool:
         """Whether ``fruit`` can still be cut by a swing from the resting arm starting ``WAIT_MARGIN_S`` after
-        ``start_after_s`` (a surer prediction may ask for a slightly longer swing)."""
+        ``start_after_s`` (a surer prediction may ask for a slightly longer swing).
+
+        Cut times are tried best first, up to ``REACHABLE_LATER_TRIES``; a cut that only a swing starting
+        sooner reaches rules out the cut times before it too (they leave even less time), so a fruit whose
+        best moments are on its way up is still found reachable on its way down.
+        """
         tried = 0
         latest_start = start_after_s + WAIT_MARGIN_S
-        for candidate in self.options(self.root, fruit):
-            if candidate.time_s < latest_start + MIN_FIRST_CUT_S:
+        too_soon_until = -np.inf
+        reference = self._rest_after(self.root)
+        for time_s in self._ranked_times(fruit):
+            if time_s < latest_start + MIN_FIRST_CUT_S or time_s <= too_soon_until:
                 continue
-            for transition in self.transitions(self.root, candidate):
+            candidate = self.candidate(fruit, time_s, reference, record=False)
+            if candidate is None:
+                continue
+            transitions = self.transitions(self.root, candidate)
+            for transition in transitions:
                 if transition.swing_start_s >= latest_start and not transition.conflicts:
                     return True
+            if all(t.swing_start_s < latest_start for t in transitions):
+                too_soon_until = max(too_soon_until, time_s)
             tried += 1
-            if tried >= 4:
+            if tried >= REACHABLE_LATER_TRIES:
                 break
         return False
 
