@@ -131,8 +131,8 @@ class CutStateSolver:
         self.limits = limits
         self.target_blade_speed_mps = target_blade_speed_mps
         self.v_cut = CUT_VELOCITY_SHARE * limits.v_limit
-        # Set by the last cut-state solve that found the blade fast enough but the cut's push more than the
-        # arm's speed limits can take (see ``_cut_velocity``): why it returned nothing.
+        # Set when a cut-state solve found the blade fast enough but the cut's push more than the arm's speed
+        # limits can take (see ``_cut_velocity``): why it returned nothing. The caller clears it first.
         self.push_too_hard = False
         self._snopt = SnoptSolver()
         self._ik_options = SolverOptions()
@@ -196,7 +196,6 @@ class CutStateSolver:
 
         The configuration is the one nearest ``reference_q`` (rad; default home) in joint travel time.
         """
-        self.push_too_hard = False
         reference_q = self.ninja.home_q if reference_q is None else np.asarray(reference_q, dtype=float)
         p_cut = prediction.position_at(t_cut)
         v_fruit = prediction.velocity_at(t_cut)
