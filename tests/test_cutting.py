@@ -466,3 +466,30 @@ def test_when_piece_bodies_run_short_a_cut_piece_gives_its_own_body_and_then_the
     assert {2 * quarter.piece_id + 1, 2 * quarter.piece_id + 2} <= {p.piece_id for p in in_play}
     retired = [p for p in pieces if not p.in_play and p.piece_id not in (0, big.piece_id, quarter.piece_id)]
     assert len(retired) == 1, "one piece gave its body"
+
+
+@pytest.mark.parametrize("wrist_speed", [2.0, -2.0])
+def test_a_turning_blade_meets_the_fruit_with_its_point_s_own_velocity(ninja, wrist_speed):
+    """The blade turning about the wrist (joint 6 at ±2 rad/s) moves its points at different speeds: the
+    contact is judged with the velocity of the blade point that meets the fruit, as the arm's Jacobian
+    gives it (not the katana origin's, nor the rotation's sign flipped)."""
+    rig = StillBladeRig(ninja)
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.004)
+    set_fruit_state(rig.dojo.plant, rig.context, rig.fruit, start, -3.0 * rig.edge_W)
+    qdot = np.zeros(7)
+    qdot[5] = wrist_speed
+    rig.dojo.plant.SetVelocities(rig.context, rig.dojo.arm, qdot)
+    rig.simulator.Initialize()
+    assert rig.monitor.advance_to_contact(rig.simulator, 0.05)
+    plant = rig.dojo.plant
+    q, v = plant.GetPositions(rig.context, rig.dojo.arm), plant.GetVelocities(rig.context, rig.dojo.arm)
+    assert abs(v[5]) > 0.5, "the wrist still turns at the contact"
+    event = rig.monitor.apply_pending(rig.simulator)
+    X_WK = ninja.katana_pose(q)
+    p_KC = X_WK.inverse().multiply(event.point_W)
+    p_KC[0] = ninja.blade.edge_x  # the edge point the fruit meets
+    v_point = ninja.point_jacobian(q, p_KC)[3:] @ v
+    edge_W = X_WK.rotation().matrix()[:, 0]
+    assert event.blade_normal_speed_mps == pytest.approx(float(v_point @ edge_W), abs=0.05)
+    v_origin = ninja.point_jacobian(q, np.zeros(3))[3:] @ v
+    assert abs(float((v_point - v_origin) @ edge_W)) > 0.2, "the turn matters at the point (else this tests nothing)"
