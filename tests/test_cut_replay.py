@@ -3,9 +3,6 @@ Meshcat recording, the cut faces in the flesh colour, and what a cut removed is 
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-
 import numpy as np
 import pytest
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
@@ -16,9 +13,8 @@ from pydrake.systems.primitives import ConstantVectorSource
 from fruitninja.cutting import CutMonitor, add_cut_log
 from fruitninja.episode import REPLAY_PERIOD_S, ReplayCutDisplay
 from fruitninja.world import add_arm_controller, build_dojo, set_fruit_state
+from tests.chromium import needs_chromium, run_chromium
 from tests.conftest import oracle_scenario
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
 class RecordingDisplay(ReplayCutDisplay):
@@ -79,7 +75,7 @@ def test_the_pieces_reach_the_recording_under_the_visualizer_s_paths(ninja):
     assert "<html" in html[:2000].lower()
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
+@needs_chromium
 def test_the_replay_draws_the_pieces_with_their_flesh_in_chromium(ninja, tmp_path):
     matplotlib_image = pytest.importorskip("matplotlib.image")
     meshcat, monitor, simulator, _, edge_point_W = _cut_a_watermelon(ninja, 0.06)
@@ -88,11 +84,8 @@ def test_the_replay_draws_the_pieces_with_their_flesh_in_chromium(ninja, tmp_pat
     page = tmp_path / "cut.html"
     page.write_text(meshcat.StaticHtml())
     screenshot = tmp_path / "cut.png"
-    subprocess.run(
-        [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--enable-unsafe-swiftshader", "--use-angle=swiftshader", f"--user-data-dir={tmp_path / 'profile'}",
-         "--window-size=800,600", "--virtual-time-budget=8000", f"--screenshot={screenshot}", page.as_uri()],
-        check=True, capture_output=True, timeout=120)
+    run_chromium(["--window-size=800,600", "--virtual-time-budget=8000", f"--screenshot={screenshot}", page.as_uri()],
+                 tmp_path)
     rgb = matplotlib_image.imread(screenshot)[..., :3]
     red, green, blue = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     flesh = (red > 0.55) & (green < 0.35) & (blue < 0.4)

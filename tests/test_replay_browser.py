@@ -7,13 +7,11 @@ the recording's last frame).
 
 from __future__ import annotations
 
-import subprocess
-
 import numpy as np
 import pytest
 
 from fruitninja.episode import run, write_outputs
-from tests.chromium import CHROMIUM, FLAGS, needs_chromium
+from tests.chromium import needs_chromium, run_chromium
 from tests.conftest import oracle_scenario
 
 
@@ -21,10 +19,8 @@ def screenshot(html, tmp_path) -> np.ndarray:
     """RGB (rows × columns × 3, 0–1) of ``html`` rendered at 1000×700 once its animation has played."""
     matplotlib_image = pytest.importorskip("matplotlib.image")
     picture = tmp_path / "replay.png"
-    subprocess.run(
-        [CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1000,700",
-         "--virtual-time-budget=8000", f"--screenshot={picture}", html.as_uri()],
-        check=True, capture_output=True, timeout=120)
+    run_chromium(["--window-size=1000,700", "--virtual-time-budget=8000", f"--screenshot={picture}", html.as_uri()],
+                 tmp_path)
     return matplotlib_image.imread(picture)[..., :3]
 
 
