@@ -143,8 +143,10 @@ class BlobSums:
                          weight: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Σ w g gᵀ (count, 3, 3), Σ w g e (count, 3) and Σ w e² (count,) for per-pixel gradients g
         (3, pixels), residuals e (pixels,) and weights w (pixels,) or None for 1."""
-        weighted = slope if weight is None else slope * weight
-        products = self._work.get("products", 10, slope.shape[1], slope.dtype)
+        pixels = slope.shape[1]
+        weighted = slope if weight is None else np.multiply(slope, weight,
+                                                            out=self._work.get("weighted", 3, pixels, slope.dtype))
+        products = self._work.get("products", 10, pixels, slope.dtype)
         np.multiply(weighted[0], slope, out=products[0:3])
         np.multiply(weighted[1], slope[1:], out=products[3:5])
         np.multiply(weighted[2], slope[2], out=products[5])
@@ -157,8 +159,9 @@ class BlobSums:
     def weighted_spread(self, slope: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Σ w² g gᵀ (count, 3, 3) and Σ w (count,) for per-pixel gradients g (3, pixels) and weights w:
         what a weighted least-squares fit's covariance (its sandwich) needs beside its normal matrix."""
-        weighted = slope * (weight * weight)
-        products = self._work.get("products", 10, slope.shape[1], slope.dtype)
+        pixels = slope.shape[1]
+        weighted = np.multiply(slope, weight * weight, out=self._work.get("weighted", 3, pixels, slope.dtype))
+        products = self._work.get("products", 10, pixels, slope.dtype)
         np.multiply(weighted[0], slope, out=products[0:3])
         np.multiply(weighted[1], slope[1:], out=products[3:5])
         np.multiply(weighted[2], slope[2], out=products[5])

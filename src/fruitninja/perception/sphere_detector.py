@@ -101,6 +101,12 @@ HUE_MISMATCH_PENALTY = 9.0
 """Score (in squared size sigmas) a kind loses when the blob's hue is none of its skin colours."""
 
 
+_HUE_ANGLE = np.deg2rad(2.0 * np.arange(256.0))
+_HUE_SINE_COSINE = np.stack([np.sin(_HUE_ANGLE), np.cos(_HUE_ANGLE)])
+"""Sine and cosine (2, 256) of every 8-bit OpenCV hue (degrees / 2): one table look-up per pixel instead of
+both functions."""
+
+
 def disc_pixels(k: Intrinsics, radius_m: np.ndarray | float, depth_m: np.ndarray,
                 cos_off_axis: np.ndarray) -> np.ndarray:
     """Image area (pixels) of a whole sphere of ``radius_m`` whose centre is at depth ``depth_m`` (m)
@@ -109,18 +115,17 @@ def disc_pixels(k: Intrinsics, radius_m: np.ndarray | float, depth_m: np.ndarray
 
 
 class _Images:
-    """The colour-conversion, threshold and depth-map images, kept from one image to the next: a fresh
-    full-size array costs a page fault per 4 KiB on first touch, about as much as the pass that fills it.
+    """The full-size work images, kept from one image to the next: a fresh full-size array costs a page
+    fault per 4 KiB on first touch, about as much as the pass that fills it.
 
-    ``depth_map`` (m) is a flat (H + 2) × (W + 2) image, the camera image with a one-pixel border, that is
-    all inf between calls: a call writes its pixels' depths and puts inf back in the same places (far
-    cheaper than filling the whole map).
+    ``seen`` marks the pixels with a depth. ``depth_map`` (m) is a flat (H + 2) × (W + 2) image, the camera
+    image with a one-pixel border, that is all inf between calls: a call writes its pixels' depths and puts
+    inf back in the same places (far cheaper than filling the whole map).
     """
 
     def __init__(self, height: int, width: int):
         self.shape = (height, width)
-        self.hsv = np.empty((height, width, 3), np.uint8)
-        self.mask = np.empty((height, width), np.uint8)
+        self.seen = np.empty((height, width), bool)
         self.depth_map = np.full((height + 2) * (width + 2), np.inf, np.float32)
 
 
@@ -138,10 +143,6 @@ class _Pixels:
 
     def take(self, selection: np.ndarray) -> _Pixels:
         return _Pixels(self.rows[selection], self.cols[selection], self.z[selection], self.hue[selection])
-
-    @staticmethod
-    def concatenate(parts: Sequence[_Pixels]) -> _Pixels:
-        return _Pixels(*(np.concatenate([getattr(p, name) for p in parts]) for name in ("rows", "cols", "z", "hue")))
 
 
 class _Blobs:
@@ -173,13 +174,18 @@ class SphereDetector:
         self.config = config
         self.depth_sigma_per_m2 = float(depth_sigma_per_m2)
         self._fruit_radii = np.array([kind.radius_m for kind in self.fruit_kinds])
+        # The skin hues (degrees) of the fruit kinds that have any, kind after kind, where each kind's start.
+        self._skinned = np.array([i for i, kind in enumerate(self.fruit_kinds) if kind.hues_deg], dtype=np.intp)
+        skins = [np.asarray(self.fruit_kinds[i].hues_deg, dtype=float) for i in self._skinned]
+        self._skin_hues = np.concatenate(skins) if skins else np.zeros(0)
+        self._skin_hue_starts = np.cumsum([0] + [len(hues) for hues in skins[:-1]]).astype(np.intp)
         radii = [kind.radius_m for kind in kinds]
         self._largest_radius, self._smallest_radius = max(radii), min(radii)
         self._rays = PixelRays()
         self._images: _Images | None = None
         self._work = Workspace()
         # OpenCV's 8-bit hue is degrees / 2, over [0, 180).
-        # 8-bit thresholds (HSV channels 0–255), rounded as cv2.inRange rounds its bounds.
+        # 8-bit thresholds (HSV channels 0–255, hue unbounded), rounded to whole levels.
         self._saturated_low = (0, int(np.rint(255.0 * config.min_saturation)), int(np.rint(255.0 * config.min_value)))
         self._dark_high = (180, int(np.rint(255.0 * config.bomb_max_saturation)),
                            int(np.rint(255.0 * config.bomb_max_value)))
@@ -193,33 +199,33 @@ class SphereDetector:
         return float(self._fruit_radii[0])
 
     # -- segmentation ------------------------------------------------------------------------------
-    def _class_pixels(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[_Pixels, _Pixels]:
-        """Fruit pixels and bomb pixels, each in raster order (see the module docstring).
+    def _class_pixels(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[_Pixels, int]:
+        """The fruit pixels in raster order, then the bomb pixels in raster order (see the module docstring),
+        and the number of fruit pixels.
 
-        One threshold of the HSV image lists the candidates: the saturated pixels, and with bombs about
-        also the dark ones (everything but the pale, unsaturated sky and the arm's lit grey). The listed
-        pixels are then sorted into the two classes by their own hue, saturation and value, and the depth
-        jumps are found among all of them at once (a fruit behind a bomb is occluded as behind a fruit).
+        Every object pixel has a depth and the sky has none (inf), so the pixels with a depth are listed
+        first (one pass over the depth image) and only their colours are converted to HSV: a few percent
+        of the image, where converting and thresholding the whole image cost most of the detector's time
+        with few objects in view. The listed pixels are sorted into the two classes by their own hue,
+        saturation and value, and the depth jumps are found among all of them at once (a fruit behind a
+        bomb is occluded as behind a fruit).
         """
         height, width = depth.shape
         if self._images is None or self._images.shape != (height, width):
             self._images = _Images(height, width)
-        # RGB2HSV reads RGB or RGBA (the alpha channel is ignored).
-        hsv = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2HSV, dst=self._images.hsv)
-        if self.bomb_kind is None:
-            mask = cv2.inRange(hsv, self._saturated_low, (180, 255, 255), dst=self._images.mask)
-        else:  # not (unsaturated and brighter than a bomb)
-            background = cv2.inRange(hsv, (0, 0, self._dark_high[2] + 1), (180, self._saturated_low[1] - 1, 255),
-                                     dst=self._images.mask)
-            mask = cv2.bitwise_not(background, dst=self._images.mask)
-        found = cv2.findNonZero(mask)  # (x, y) in raster order
+        seen = np.less(depth, np.inf, out=self._images.seen)  # NaN and inf: no depth
+        found = cv2.findNonZero(seen.view(np.uint8))  # (x, y) in raster order
         if found is None:
-            return _Pixels.none(), _Pixels.none()
+            return _Pixels.none(), 0
         found = found.reshape(-1, 2)
         cols, rows = found[:, 0], found[:, 1]
         flat = rows.astype(np.intp) * width + cols
         z = depth.reshape(-1)[flat]
-        values = hsv.reshape(-1, 3)[flat]
+        # The listed colours as one image row (a column image costs OpenCV a call per pixel); RGB2HSV reads
+        # RGB or RGBA (the alpha channel is ignored) and converts each pixel on its own, as in the full image.
+        rgb = np.ascontiguousarray(rgb).reshape(-1, rgb.shape[2])
+        colours = rgb.view(np.uint32)[:, 0][flat].view(np.uint8) if rgb.shape[1] == 4 else rgb[flat]
+        values = cv2.cvtColor(colours.reshape(1, -1, rgb.shape[1]), cv2.COLOR_RGB2HSV).reshape(-1, 3)
         hue, saturation, value = values[:, 0], values[:, 1], values[:, 2]
         fruit = (saturation >= self._saturated_low[1]) & (value >= self._saturated_low[2])
         for low, high in self._paint_hues:  # one test per paint colour of the arm (one by default)
@@ -230,8 +236,9 @@ class SphereDetector:
                     & (value >= BOMB_MIN_VALUE_8BIT))
         z[~(fruit | bomb)] = np.inf
         seen = (z < np.inf) & ~self._behind_depth_jump(rows, cols, z)
-        pixels = _Pixels(rows, cols, z, hue)
-        return pixels.take(np.flatnonzero(seen & fruit)), pixels.take(np.flatnonzero(seen & bomb))
+        fruit_pixels = np.flatnonzero(seen & fruit)
+        chosen = np.concatenate([fruit_pixels, np.flatnonzero(seen & bomb)])
+        return _Pixels(rows, cols, z, hue).take(chosen), len(fruit_pixels)
 
     def _behind_depth_jump(self, rows: np.ndarray, cols: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Pixels (boolean) with a 4-neighbour nearer than themselves by more than the smallest radius, for
@@ -264,31 +271,40 @@ class SphereDetector:
         """Boolean (H, W) mask of the pixels that may be fruit or bomb; ``depth`` in m."""
         depth = np.asarray(depth, dtype=np.float32).reshape(rgb.shape[0], rgb.shape[1])
         mask = np.zeros(depth.shape, dtype=bool)
-        for pixels in self._class_pixels(rgb, depth):
-            mask[pixels.rows, pixels.cols] = True
+        pixels, _ = self._class_pixels(rgb, depth)
+        mask[pixels.rows, pixels.cols] = True
         return mask
 
-    def _blobs(self, pixels: _Pixels, intrinsics: Intrinsics, bomb: bool) -> _Blobs:
-        """Connected blobs of one class with at least ``min_blob_pixels`` pixels, pixels sorted by blob
-        (blobs in raster order of their first pixel, each blob's pixels in raster order)."""
-        none = _Blobs(_Pixels.none(), np.zeros(0, np.intp), np.zeros(0, bool), np.zeros(0, bool))
+    def _blobs(self, pixels: _Pixels, fruit_pixels: int, intrinsics: Intrinsics) -> _Blobs:
+        """Connected blobs of each class with at least ``min_blob_pixels`` pixels, for the pixels of
+        ``_class_pixels`` (its first ``fruit_pixels`` are fruit, the rest bombs), sorted by blob: the fruit
+        blobs, then the bomb blobs, each class's blobs in raster order of their first pixel and each blob's
+        pixels in raster order.
+
+        Both classes are labelled in one pass: the bomb pixels are moved below the image by its height and one
+        empty row, so that no bomb pixel neighbours a fruit pixel and the listed pixels stay in raster order.
+        """
+        height = self._images.shape[0]  # of the image the pixels came from
         if len(pixels.z) < self.config.min_blob_pixels:
-            return none
-        runs = PixelRuns(pixels.rows, pixels.cols, intrinsics.width)
+            return _Blobs(_Pixels.none(), np.zeros(0, np.intp), np.zeros(0, bool), np.zeros(0, bool))
+        rows = pixels.rows.copy()
+        rows[fruit_pixels:] += height + 1
+        runs = PixelRuns(rows, pixels.cols, intrinsics.width)
         component, count = runs.components()
         areas = np.bincount(component, runs.length, count)
         keep = areas >= self.config.min_blob_pixels
-        if not keep.any():
-            return none
+        bomb_run = runs.row > height
+        row = runs.row - np.where(bomb_run, height + 1, 0)
         k = intrinsics
-        touches = ((runs.row + k.v0 == 0) | (runs.row + k.v0 == k.image_height - 1)
+        touches = ((row + k.v0 == 0) | (row + k.v0 == k.image_height - 1)
                    | (runs.first + k.u0 == 0) | (runs.last + k.u0 == k.image_width - 1))
         border = (np.bincount(component, touches, count) > 0.0)[keep]
+        bomb = (np.bincount(component, bomb_run, count) > 0.0)[keep]
         kept = np.flatnonzero(keep[component])
         run_order = kept[np.argsort(component[kept], kind="stable")]
         chosen = pixels.take(ranges(runs.start[run_order], runs.length[run_order]))
         counts = areas[keep].astype(np.intp)
-        return _Blobs(chosen, counts, border, np.full(len(counts), bomb))
+        return _Blobs(chosen, counts, border, bomb)
 
     # -- detection -----------------------------------------------------------------------------------
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics,
@@ -298,14 +314,10 @@ class SphereDetector:
         if height == 0 or width == 0:
             return []
         depth = np.asarray(depth, dtype=np.float32).reshape(height, width)
-        fruit_pixels, bomb_pixels = self._class_pixels(rgb, depth)
-        parts = [self._blobs(fruit_pixels, intrinsics, False), self._blobs(bomb_pixels, intrinsics, True)]
-        counts = np.concatenate([p.counts for p in parts])
+        blobs = self._blobs(*self._class_pixels(rgb, depth), intrinsics)
+        pixels, counts, border, bomb = blobs.pixels, blobs.counts, blobs.border, blobs.bomb
         if len(counts) == 0:
             return []
-        pixels = _Pixels.concatenate([p.pixels for p in parts])
-        border = np.concatenate([p.border for p in parts])
-        bomb = np.concatenate([p.bomb for p in parts])
         blob = np.repeat(np.arange(len(counts)), counts)
         sums = BlobSums(counts, self._work)
 
@@ -315,15 +327,16 @@ class SphereDetector:
         np.multiply(xn[pixels.cols], z, out=points_C[0])
         np.multiply(yn[pixels.rows], z, out=points_C[1])
         points_C[2] = z
+        mean = sums(points_C) / sums.pixels  # (3, count): each blob's mean point in C (m), for all that follow
         roundness = _roundness(pixels, sums)
-        kind, confidence = self._classify(points_C, pixels.hue, sums, border, bomb, intrinsics)
+        kind, confidence = self._classify(mean, pixels.hue, sums, border, bomb, intrinsics)
         radius = self._radius_of(kind, bomb)
         split, border, bomb, kind, confidence, roundness = self._split_crowded(
-            blob, border, bomb, kind, confidence, roundness, points_C, sums, pixels, intrinsics)
+            blob, border, bomb, kind, confidence, roundness, mean, sums, pixels, intrinsics)
         if split is not blob:
-            blob, sums = split, None
+            blob, sums, mean = split, None, None
             radius = self._radius_of(kind, bomb)
-        centres, rms, covariance, npix = self._fit(points_C, blob, radius, border, intrinsics, sums)
+        centres, rms, covariance, npix = self._fit(points_C, blob, radius, border, intrinsics, sums, mean)
         merged = self._merge_fragments(points_C, blob, centres, rms, covariance, npix, border, bomb, kind,
                                        confidence, radius, roundness, intrinsics)
         centres, rms, covariance, npix, border, bomb, kind, confidence, radius, roundness = merged
@@ -358,10 +371,11 @@ class SphereDetector:
             radius = np.where(bomb, self.bomb_kind.radius_m, radius)
         return radius
 
-    def _classify(self, points_C: np.ndarray, hue: np.ndarray, sums: BlobSums, border: np.ndarray,
+    def _classify(self, mean: np.ndarray, hue: np.ndarray, sums: BlobSums, border: np.ndarray,
                   bomb: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """Each blob's fruit kind (index into ``fruit_kinds``; 0 for bombs) and how sure its size makes it
-        (0–1; 1 for bombs and when only one fruit kind may fly).
+        (0–1; 1 for bombs and when only one fruit kind may fly), for the blobs' mean points ``mean`` (3, count)
+        in C (m) and their pixels' ``hue`` sorted by blob as ``sums``.
 
         The silhouette's area A at the centre's distance gives the radius: a whole sphere of radius r whose
         centre is at depth Z, θ off the axis, covers A = π fx fy r² / (Z² cos θ), and the visible cap's mean
@@ -374,20 +388,18 @@ class SphereDetector:
         confidence = np.ones(count)
         if len(self.fruit_kinds) == 1:
             return kind, confidence
-        mean = sums(points_C) / sums.pixels
         distance = norms(mean)
         cos_off_axis = mean[2] / np.maximum(distance, 1e-9)
         rho = np.sqrt(sums.pixels * cos_off_axis / (np.pi * k.fx * k.fy))
         estimate = rho * distance * cos_off_axis / np.maximum(1.0 - 2.0 * rho * cos_off_axis / 3.0, 1e-3)
         size = (np.log(estimate[:, None] / self._fruit_radii[None, :]) / SIZE_SIGMA_LOG) ** 2
-        angle = np.deg2rad(2.0 * hue.astype(np.float64))
-        mean_hue = np.rad2deg(np.arctan2(sums(np.sin(angle)), sums(np.cos(angle)))) % 360.0
+        sine, cosine = sums(_HUE_SINE_COSINE[:, hue])
+        mean_hue = np.rad2deg(np.arctan2(sine, cosine)) % 360.0
         penalty = np.zeros_like(size)
-        for index, fruit in enumerate(self.fruit_kinds):
-            if fruit.hues_deg:
-                gap = np.min(np.abs((mean_hue[:, None] - np.asarray(fruit.hues_deg)[None, :] + 180.0) % 360.0
-                                    - 180.0), axis=1)
-                penalty[:, index] = np.where(gap <= HUE_TOLERANCE_DEG, 0.0, HUE_MISMATCH_PENALTY)
+        if len(self._skin_hues):  # every kind's skin hues at once; a kind's gap is the least of its hues'
+            gaps = np.abs((mean_hue[:, None] - self._skin_hues[None, :] + 180.0) % 360.0 - 180.0)
+            gap = np.minimum.reduceat(gaps, self._skin_hue_starts, axis=1)
+            penalty[:, self._skinned] = np.where(gap <= HUE_TOLERANCE_DEG, 0.0, HUE_MISMATCH_PENALTY)
         score = size + penalty
         kind = np.argmin(score, axis=1)
         best = score[np.arange(count), kind]
@@ -396,12 +408,13 @@ class SphereDetector:
         return np.where(bomb, 0, kind), np.where(bomb, 1.0, confidence)
 
     def _fit(self, points_C: np.ndarray, blob: np.ndarray, radius: np.ndarray, border: np.ndarray,
-             k: Intrinsics, sums: BlobSums | None = None) -> tuple[np.ndarray, ...]:
+             k: Intrinsics, sums: BlobSums | None = None, mean: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """Least-squares sphere of radius ``radius[i]`` (m) per blob i: centres (count, 3) in C (m), RMS
         residuals (m), centre covariances (count, 3, 3) in C (m²) and pixel counts, for points (3, pixels)
         in C (m) of the image ``k`` describes; ``border`` (count,) flags blobs cut by the image border.
 
-        Every blob index below ``len(radius)`` must occur. ``sums`` may be given when ``blob`` is sorted.
+        Every blob index below ``len(radius)`` must occur. ``sums`` may be given when ``blob`` is sorted, and
+        with it the blobs' mean points ``mean`` (3, count) in C (m).
         """
         count = len(radius)
         if sums is None:
@@ -410,7 +423,8 @@ class SphereDetector:
                 points_C, blob = points_C[:, order], blob[order]
             sums = BlobSums.of(blob, count, self._work)
         pixels = sums.pixels
-        mean = sums(points_C) / pixels  # (3, count)
+        if mean is None:
+            mean = sums(points_C) / pixels  # (3, count)
         if self.depth_sigma_per_m2 > 0.0:
             # Noise hides the cap's curvature: start from the pushed-back mean and fit along the rays, with the
             # silhouette's middle as a prior on the centre's direction.
@@ -503,12 +517,11 @@ class SphereDetector:
         the ellipse; its extremes, not its mean, place the middle, so a thin occluder across the disc (the
         blade) does not move it.
         """
-        xn, yn = points_C[0] / points_C[2], points_C[1] / points_C[2]
-        starts = sums.starts
-        middle_x = 0.5 * (np.minimum.reduceat(xn, starts) + np.maximum.reduceat(xn, starts))
-        middle_y = 0.5 * (np.minimum.reduceat(yn, starts) + np.maximum.reduceat(yn, starts))
-        extent_x = (np.maximum.reduceat(xn, starts) - np.minimum.reduceat(xn, starts)) * k.fx + 1.0
-        extent_y = (np.maximum.reduceat(yn, starts) - np.minimum.reduceat(yn, starts)) * k.fy + 1.0
+        normalised = points_C[:2] / points_C[2]  # (xn, yn) per pixel
+        (low_x, low_y), (high_x, high_y) = (np.minimum.reduceat(normalised, sums.starts, axis=1),
+                                            np.maximum.reduceat(normalised, sums.starts, axis=1))
+        middle_x, middle_y = 0.5 * (low_x + high_x), 0.5 * (low_y + high_y)
+        extent_x, extent_y = (high_x - low_x) * k.fx + 1.0, (high_y - low_y) * k.fy + 1.0
         ray = np.stack([middle_x, middle_y, np.ones_like(middle_x)], axis=1)
         ray /= np.linalg.norm(ray, axis=1)[:, None]
         distance = norms(mean) + 2.0 * radius / 3.0
@@ -544,20 +557,24 @@ class SphereDetector:
         """
         ray, information = prior
         across = information[:, None, None] * (np.eye(3) - ray[:, :, None] * ray[:, None, :])  # P = p (I − u uᵀ)
-        r = sums.spread(radius)
+        # The (3, pixels) arrays live in the workspace: made afresh, each would cost ~50 page faults.
+        pixels = points_C.shape[1]
+        owner = sums.spread(np.arange(len(centres)))  # each pixel's blob
         ranges_m = norms(points_C)
-        rays = points_C / ranges_m
-        limb = (0.2 * r) ** 2
+        rays = np.divide(points_C, ranges_m, out=self._work.get("rays", 3, pixels))
+        slope, scratch = self._work.get("slope", 3, pixels), self._work.get("scratch", 3, pixels)
+        # Per-blob terms are computed per blob and then spread (the same numbers, fewer passes).
+        limb = sums.spread((0.2 * radius) ** 2)
+        weight_scale = sums.spread(4.0 / (radius * radius))
         for iteration in range(RAY_REFIT_ITERATIONS):
-            c = sums.spread(centres.T)
+            c = np.take(centres.T, owner, axis=1, out=slope, mode="clip")  # (a "raise" take buffers its out)
             along = np.einsum("ij,ij->j", rays, c)
-            q_squared = r * r - sums.spread(np.einsum("ij,ij->i", centres, centres)) + along**2
+            q_squared = sums.spread(radius * radius - np.einsum("ij,ij->i", centres, centres)) + along**2
             q = np.sqrt(np.maximum(q_squared, limb))
-            weight = np.clip(q_squared * (4.0 / (r * r)), 0.0, 1.0)
-            c -= along * rays
+            weight = np.clip(q_squared * weight_scale, 0.0, 1.0)
+            c -= np.multiply(along, rays, out=scratch)
             c /= q
-            slope = c
-            slope += rays  # d s / d c
+            c += rays  # d s / d c
             residual = ranges_m - (along - q)
             normal, gradient, squares = sums.normal_equations(slope, residual, weight)
             if iteration == RAY_REFIT_ITERATIONS - 1:
@@ -570,17 +587,18 @@ class SphereDetector:
         return centres, covariance, np.sqrt(squares / np.maximum(weights, 1e-9))
 
     def _split_crowded(self, blob: np.ndarray, border: np.ndarray, bomb: np.ndarray, kind: np.ndarray,
-                       confidence: np.ndarray, roundness: np.ndarray, points_C: np.ndarray, sums: BlobSums,
+                       confidence: np.ndarray, roundness: np.ndarray, mean: np.ndarray, sums: BlobSums,
                        pixels: _Pixels, k: Intrinsics) -> tuple[np.ndarray, ...]:
         """Split blobs much larger than the largest kind's disc (touching objects at one depth) by k-means
-        on their pixel coordinates. ``blob`` is sorted (as ``sums``); it is returned unchanged (the same
+        on their pixel coordinates; ``mean`` (3, count): the blobs' mean points in C (m). ``blob`` is sorted
+        (as ``sums``); it is returned unchanged (the same
         object) when no blob is crowded, else a relabelled copy with the new parts numbered from
         ``len(border)``; the parts inherit their blob's flags.
 
         Rare: only the oversized blobs are visited, each once.
         """
         count = len(border)
-        mean = (sums(points_C) / sums.pixels).T
+        mean = mean.T
         r = self._largest_radius
         depth = mean[:, 2] + r / 3.0
         cos_off_axis = np.maximum(mean[:, 2] / np.maximum(np.linalg.norm(mean, axis=1), 1e-9), 1e-6)
@@ -646,11 +664,10 @@ class SphereDetector:
 
 def _roundness(pixels: _Pixels, sums: BlobSums) -> np.ndarray:
     """Per blob: the smaller over the larger eigenvalue of its pixels' 2-D second moments (1: a disc)."""
-    cols, rows = pixels.cols.astype(np.float64), pixels.rows.astype(np.float64)
+    coordinates = np.stack([pixels.cols, pixels.rows]).astype(np.float64)  # (u, v) per pixel
     n = sums.pixels
-    mu, mv = sums(cols) / n, sums(rows) / n
-    du, dv = cols - sums.spread(mu), rows - sums.spread(mv)
-    a, b, c = sums(du * du) / n, sums(du * dv) / n, sums(dv * dv) / n
+    du, dv = coordinates - sums.spread(sums(coordinates) / n)
+    a, b, c = sums(np.stack([du * du, du * dv, dv * dv])) / n
     half_gap = np.sqrt(0.25 * (a - c) ** 2 + b * b)
     larger, smaller = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
     return np.where(larger > 0, smaller / np.maximum(larger, 1e-12), 1.0)
