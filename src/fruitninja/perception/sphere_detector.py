@@ -393,7 +393,8 @@ class SphereDetector:
         rho = np.sqrt(sums.pixels * cos_off_axis / (np.pi * k.fx * k.fy))
         estimate = rho * distance * cos_off_axis / np.maximum(1.0 - 2.0 * rho * cos_off_axis / 3.0, 1e-3)
         size = (np.log(estimate[:, None] / self._fruit_radii[None, :]) / SIZE_SIGMA_LOG) ** 2
-        sine, cosine = sums(_HUE_SINE_COSINE[:, hue])
+        # np.take and np.compress along the pixels: NumPy's [:, index] on a 2-D array is four times slower.
+        sine, cosine = sums(np.take(_HUE_SINE_COSINE, hue, axis=1))
         mean_hue = np.rad2deg(np.arctan2(sine, cosine)) % 360.0
         penalty = np.zeros_like(size)
         if len(self._skin_hues):  # every kind's skin hues at once; a kind's gap is the least of its hues'
@@ -420,7 +421,7 @@ class SphereDetector:
         if sums is None:
             if np.any(blob[1:] < blob[:-1]):
                 order = sort_order(blob, count)
-                points_C, blob = points_C[:, order], blob[order]
+                points_C, blob = np.take(points_C, order, axis=1), blob[order]
             sums = BlobSums.of(blob, count, self._work)
         pixels = sums.pixels
         if mean is None:
@@ -473,7 +474,8 @@ class SphereDetector:
             if not moving.any():
                 break
             if not moving.all():
-                active, active_local = active[moving], active_local[:, active_sums.spread(moving)]
+                active = active[moving]
+                active_local = np.compress(active_sums.spread(moving), active_local, axis=1)
                 active_sums = active_sums.subset(moving)
         return normal, rms
 
@@ -652,7 +654,7 @@ class SphereDetector:
         relabel[changed] = np.arange(len(changed))
         pixel_group = relabel[group_of[blob]]
         chosen = pixel_group >= 0
-        refit = self._fit(points_C[:, chosen], pixel_group[chosen], radius[groups[changed]],
+        refit = self._fit(np.compress(chosen, points_C, axis=1), pixel_group[chosen], radius[groups[changed]],
                           merged_border[changed], k)
         order = np.argsort(np.concatenate([group_of[kept], changed]))
         fits = [np.concatenate([a[kept], b])[order] for a, b in zip((centres, rms, covariance, pixels), refit,
