@@ -14,10 +14,13 @@ vectorised known-radius sphere fit of every blob with its kind's radius.
 * Touching objects: blobs much larger than one disc are split by k-means; blobs whose centres lie within
   one radius (a fruit split by the blade in front of it) are fitted together.
 
-Speed (``fruitninja bench perception``): only the colour conversion, the thresholds and the listing of the
-class pixels touch the whole image (and the camera renders only the window where objects can be).
-Everything after works on the listed pixels; the fit starts from the algebraic sphere fit and so needs a
-single Gauss–Newton pass for most blobs. Per-pixel work arrays are kept between calls.
+Speed (``fruitninja bench perception``): only the listing of the pixels with a depth touches the whole image
+(and the camera renders only the window where objects can be); the sky has no depth, so the colour
+conversion and thresholds run on the listed pixels alone, a few percent of the image. Everything after
+works on the listed pixels: both classes are labelled in one pass, and the fit starts from the algebraic
+sphere fit and so needs a single Gauss–Newton pass for most blobs. Per-pixel work arrays are kept between
+calls (a fresh array of a few hundred kB costs a page fault per 4 KiB), and 2-D per-pixel arrays are indexed
+with ``np.take`` / ``np.compress`` (NumPy's ``[:, index]`` is several times slower).
 """
 
 from __future__ import annotations
@@ -256,9 +259,9 @@ class SphereDetector:
         centre = z_map[stride:]
         try:
             centre[above] = z
-            nearest = np.minimum(z_map[above], centre[above - 1])
-            np.minimum(nearest, centre[above + 1], out=nearest)
-            np.minimum(nearest, z_map[2 * stride:][above], out=nearest)
+            nearest = np.minimum(z_map[above], z_map[stride - 1:][above])  # above, left
+            np.minimum(nearest, z_map[stride + 1:][above], out=nearest)  # right
+            np.minimum(nearest, z_map[2 * stride:][above], out=nearest)  # below
         finally:
             centre[above] = np.inf
         threshold = np.float32(self._smallest_radius)
