@@ -255,3 +255,42 @@ def test_a_swing_starting_as_the_next_consultation_plans_is_judged_now(ninja):
     assert pending.success and not pending.commit and pending.purpose == "swing", "still pending: judged later"
     judged = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s))
     assert judged.purpose == "wait" or judged.commit, (judged.purpose, judged.commit, judged.message)
+
+
+def _beside(ninja, plan, prediction, offset_K: np.ndarray, fruit_id: int) -> FruitPrediction:
+    """A fruit flying as ``prediction`` does, but ``offset_K`` (m, in the katana frame at the planned cut)
+    from it at the cut time."""
+    t = plan.predicted_cut_time_s
+    X_WK = ninja.katana_pose(evaluate_swing(plan, ninja.home_q, t)[0])
+    centre_K = X_WK.inverse().multiply(prediction.position_at(t))
+    return dataclasses.replace(prediction, fruit_id=fruit_id, reference_time_s=t,
+                               position_W=X_WK.multiply(centre_K + offset_K), velocity_W=prediction.velocity_at(t))
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_fruit_beside_the_target_along_the_edge_is_cut_by_the_same_stroke(ninja, solver):
+    """Two fruit side by side along the blade: one stroke cuts both (a swept cut), edge first and fast
+    enough; a fruit beside the blade's flat is not swept (the blade keeps clear of it or cuts it by its own
+    swing)."""
+    plan_swing = _planner(ninja, solver)
+    request = _request(ninja, 2)
+    alone = plan_swing(request)
+    # This fruit meets the blade near the hilt: the other flies 16 cm nearer the tip.
+    beside = _beside(ninja, alone, request.prediction, np.array([0.0, -0.16, 0.0]), 1)
+    both = plan_swing(dataclasses.replace(request, predictions=(request.prediction, beside)))
+    assert both.success, both.message
+    assert {c.fruit_id for c in both.cuts} == {0, 1} and not both.skipped, both.summary()
+    swept = [c for c in both.cuts if c.q is None]
+    assert len(swept) == 1, both.summary()
+    requirement = cut_requirements(oracle_scenario()).for_prediction(beside)
+    assert swept[0].edge_angle_deg <= requirement.max_edge_angle_deg - 10.0
+    assert swept[0].normal_speed_mps >= 1.25 * swept[0].required_normal_speed_mps
+    # The swept fruit is where the swing's blade meets it, edge first, at the swept cut's time.
+    swept_fruit = request.prediction if swept[0].fruit_id == 0 else beside
+    q_touch = evaluate_swing(both, ninja.home_q, swept[0].time_s)[0]
+    centre_K = ninja.katana_pose(q_touch).inverse().multiply(swept_fruit.position_at(swept[0].time_s))
+    assert centre_K[0] > ninja.blade.edge_x and -0.40 <= centre_K[1] <= -0.06, centre_K
+
+    flat_side = _beside(ninja, alone, request.prediction, np.array([0.0, 0.0, 0.09]), 1)
+    other = plan_swing(dataclasses.replace(request, predictions=(request.prediction, flat_side)))
+    assert all(c.q is not None for c in other.cuts), other.summary()

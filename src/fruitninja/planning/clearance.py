@@ -43,31 +43,43 @@ REST_SAMPLE_SPACING_S = 0.02
 
 @dataclass(frozen=True)
 class BladeSweep:
-    """The blade's poses along a motion: sim times (s), rotations R_WK (n, 3, 3) and origins p_WK (n, 3)."""
+    """The blade's poses along a motion: sim times (s), rotations R_WK (n, 3, 3) and origins p_WK (n, 3);
+    for a planned motion also the arm's joint positions ``q`` (rad) and velocities ``v`` (rad/s), (n, joints)
+    (None when only poses are known)."""
 
     times: np.ndarray
     R_WK: np.ndarray
     p_WK: np.ndarray
+    q: np.ndarray | None = None
+    v: np.ndarray | None = None
 
     @staticmethod
     def along(ninja: NinjaModel, start_s: float, segments: list[Segment],
               spacing_s: float = SAMPLE_SPACING_S) -> BladeSweep:
         """The blade along ``segments`` played one after another from sim time ``start_s`` (s)."""
+        n = ninja.num_joints
         times, rotations, origins = [np.zeros(0)], [np.zeros((0, 3, 3))], [np.zeros((0, 3))]
+        positions, velocities = [np.zeros((0, n))], [np.zeros((0, n))]
         offset = start_s
         for segment in segments:
             count = max(2, int(np.ceil(segment.duration / spacing_s)) + 1)
             local = np.linspace(0.0, segment.duration, count)
             times.append(offset + local)
             if not np.any(segment.coefficients[1:]):
+                q = np.repeat(segment.start.q[None, :], count, axis=0)
+                v = np.zeros_like(q)
                 R, p = ninja.katana_poses(segment.start.q[None, :])
                 R, p = np.repeat(R, count, axis=0), np.repeat(p, count, axis=0)
             else:
-                R, p = ninja.katana_poses(evaluate_quintic(segment.coefficients, local)[0])
+                q, v, _ = evaluate_quintic(segment.coefficients, local)
+                R, p = ninja.katana_poses(q)
             rotations.append(R)
             origins.append(p)
+            positions.append(q)
+            velocities.append(v)
             offset += segment.duration
-        return BladeSweep(np.concatenate(times), np.concatenate(rotations), np.concatenate(origins))
+        return BladeSweep(np.concatenate(times), np.concatenate(rotations), np.concatenate(origins),
+                          np.concatenate(positions), np.concatenate(velocities))
 
     @staticmethod
     def resting(ninja: NinjaModel, q: np.ndarray, start_s: float, duration_s: float = REST_HORIZON_S) -> BladeSweep:
@@ -75,6 +87,20 @@ class BladeSweep:
         times = np.arange(start_s, start_s + duration_s + 1e-9, REST_SAMPLE_SPACING_S)
         R, p = ninja.katana_poses(np.asarray(q, dtype=float)[None, :])
         return BladeSweep(times, np.broadcast_to(R[0], (len(times), 3, 3)), np.broadcast_to(p[0], (len(times), 3)))
+
+    def first_touch(self, gaps: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """When the blade first touches an object whose surface is ``gaps`` (m, per sample; see
+        ``Clearance.gaps``) away, and the arm's q (rad) and q̇ (rad/s) then, interpolated between the samples
+        around the touch; None when it never touches, touches from the start, or joint states are unknown."""
+        touching = np.flatnonzero(gaps <= 0.0)
+        if self.q is None or len(touching) == 0 or touching[0] == 0:
+            return None
+        i = int(touching[0])
+        share = float(gaps[i - 1] / (gaps[i - 1] - gaps[i]))
+        time_s = float(self.times[i - 1] + share * (self.times[i] - self.times[i - 1]))
+        q = self.q[i - 1] + share * (self.q[i] - self.q[i - 1])
+        v = self.v[i - 1] + share * (self.v[i] - self.v[i - 1])
+        return time_s, q, v
 
 
 class Clearance:

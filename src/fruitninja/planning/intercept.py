@@ -274,6 +274,29 @@ class CutStateSolver:
         return self.solve_continuing(prediction, requirement, t_cut, q - RETARGET_LEAD_S * qdot, qdot,
                                      t_cut - RETARGET_LEAD_S)
 
+    def swept(self, prediction: FruitPrediction, requirement: CutRequirement, t_touch: float, q: np.ndarray,
+              qdot: np.ndarray) -> CutState | None:
+        """The cut a swing makes of a fruit its blade meets on the way (a swept cut), from the arm's state
+        (``q`` rad, ``qdot`` rad/s) at the moment of touch ``t_touch`` (s); None unless the fruit's centre
+        lies in front of the edge within the blade's cutting span and the cut's push leaves the joints within
+        their speed limits. Whether the cut is fast enough and edge first is the caller's to judge (the
+        returned state's speeds and edge angle)."""
+        ninja = self.ninja
+        p_cut = prediction.position_at(t_touch)
+        X_WK = ninja.katana_pose(q)
+        p_KF = X_WK.inverse().multiply(p_cut)
+        if p_KF[0] < ninja.blade.edge_x or not BLADE_REGION_Y_K[0] <= p_KF[1] <= BLADE_REGION_Y_K[1]:
+            return None
+        p_KC = np.array([ninja.blade.edge_x, p_KF[1], 0.0])
+        edge_W = X_WK.rotation().matrix()[:, 0]
+        blade_mass = ninja.effective_mass(q, p_KC, edge_W)
+        lower, upper = self._push_bounds(q, p_KC, edge_W, blade_mass, requirement)
+        if np.any(qdot < lower) or np.any(qdot > upper):
+            return None
+        return self._cut_state(q, p_cut, prediction.velocity_at(t_touch), t_touch, requirement, np.asarray(qdot),
+                               p_KC, ninja.point_jacobian(q, p_KC), edge_W, blade_mass,
+                               requirement.min_normal_speed_mps(blade_mass))
+
     def _natural_velocity(self, q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, t_cut: float,
                           requirement: CutRequirement, rest_q: np.ndarray) -> CutState | None:
         """The cut's joint velocity nearest the one a swing from rest at ``rest_q`` naturally reaches at ``q``.
@@ -343,11 +366,8 @@ class CutStateSolver:
         the edge normal by at most √(2·μ·W) (when it takes all the relative motion there is), and the arm's
         joint velocity jumps by minus that times M⁻¹Jᵀn (``NinjaModel.impulse_response``).
         """
-        work = IMPULSE_WORK_ALLOWANCE * requirement.cut_energy_j
-        impulse = np.sqrt(2.0 * requirement.reduced_mass_kg(blade_mass) * work)
-        jump = -impulse * self.ninja.impulse_response(q, p_KC, edge_W)
-        after = POST_CUT_SPEED_SHARE * self.ninja.v_max
-        lower, upper = np.maximum(-self.v_cut, -after - jump), np.minimum(self.v_cut, after - jump)
+        push_lower, push_upper = self._push_bounds(q, p_KC, edge_W, blade_mass, requirement)
+        lower, upper = np.maximum(-self.v_cut, push_lower), np.minimum(self.v_cut, push_upper)
         # After the cut the arm decelerates uniformly to rest (``motion.stop_segment``): joint j travels
         # ½·|q̇_j|·T, where T is at most ``longest_stop_s`` whatever the speeds. Towards a position limit, a
         # joint may only be as fast as lets it stop before the limit.
@@ -387,6 +407,16 @@ class CutStateSolver:
             if np.allclose(guess, ninja.home_q):
                 break
         return None
+
+    def _push_bounds(self, q: np.ndarray, p_KC: np.ndarray, edge_W: np.ndarray, blade_mass: float,
+                     requirement: CutRequirement) -> tuple[np.ndarray, np.ndarray]:
+        """Joint velocity bounds (rad/s) at ``q`` that keep every joint under ``POST_CUT_SPEED_SHARE`` of its
+        limit after the cut's push (see ``_cut_speed_bounds``)."""
+        work = IMPULSE_WORK_ALLOWANCE * requirement.cut_energy_j
+        impulse = np.sqrt(2.0 * requirement.reduced_mass_kg(blade_mass) * work)
+        jump = -impulse * self.ninja.impulse_response(q, p_KC, edge_W)
+        after = POST_CUT_SPEED_SHARE * self.ninja.v_max
+        return -after - jump, after - jump
 
     def _cut_velocity(self, q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, direction: np.ndarray,
                       t_cut: float, requirement: CutRequirement) -> CutState | None:

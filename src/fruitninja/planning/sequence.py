@@ -2,7 +2,9 @@
 
 A sequence starts at the arm's state and visits cut states in time order. Between two cuts the arm either
 moves straight on (``direct``: one continuous swing through both, a combo) or comes to rest, waits, and
-swings again (``fresh``). Each partial sequence is extended by every fruit not yet in it, at that fruit's
+swings again (``fresh``). A motion may also pass through other fruit on its way, edge first and fast
+enough to cut them (swept cuts: several fruit in one stroke, as a player swipes through fruit side by side);
+those count as cut by that step. Each partial sequence is extended by every fruit not yet in it, at that fruit's
 best-scoring cut time that is still reachable; the best ``BEAM_WIDTH`` partial sequences of each length are
 kept. A sequence's value is its expected number of slices (each cut's chance from its speed and angle
 margins and how well its cut point is known), with the margins and an early finish as tie-breakers.
@@ -80,7 +82,9 @@ class Transition:
     ``segments`` play back to back from ``start_s`` (s) and end in the cut state. For ``fresh`` the first
     ``stop_segments`` of them bring the arm to rest (none when it is already resting), then comes the hold,
     then the swing into the cut, which starts at ``swing_start_s``. ``conflicts``: ids of the objects the
-    blade comes too close to on the way (acceptable only for fruit the sequence has already cut).
+    blade comes too close to on the way (acceptable only for fruit the sequence has already cut). ``swept``:
+    fruit the blade meets on the way edge first and fast enough to cut them too (swept cuts, a combo within
+    one stroke), which are therefore not conflicts.
     """
 
     kind: str
@@ -90,6 +94,7 @@ class Transition:
     swing_start_s: float
     conflicts: frozenset[int]
     sweep: BladeSweep | None = field(default=None, repr=False)
+    swept: tuple[Candidate, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -105,10 +110,12 @@ class Tail:
 
 @dataclass(frozen=True)
 class Step:
-    """One cut of a sequence and the transition into it."""
+    """One cut of a sequence and the transition into it, with the fruit that transition sweeps through on
+    the way (``swept``: those the sequence had not cut before)."""
 
     candidate: Candidate
     transition: Transition
+    swept: tuple[Candidate, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -150,7 +157,7 @@ def value_of(steps: tuple[Step, ...], now_s: float) -> float:
     """Expected slices, then (lightly) speed margins and an early last cut."""
     if not steps:
         return 0.0
-    chances = sum(step.candidate.chance for step in steps)
+    chances = sum(step.candidate.chance + sum(c.chance for c in step.swept) for step in steps)
     margins = sum(min(step.candidate.cut.speed_ratio, 2.0) for step in steps)
     return chances + MARGIN_WEIGHT * margins - FINISH_WEIGHT * (steps[-1].candidate.time_s - now_s)
 
@@ -170,9 +177,10 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
             too_soon.append(candidate.time_s)
         for transition in transitions:
             if transition.conflicts <= node.cut:
-                steps = (*node.steps, Step(candidate, transition))
-                return Node(steps=steps, cut=node.cut | {fruit.fruit_id}, state=candidate.state,
-                            time_s=candidate.time_s, value=value_of(steps, now_s))
+                swept = tuple(c for c in transition.swept if c.fruit_id not in node.cut)
+                steps = (*node.steps, Step(candidate, transition, swept))
+                return Node(steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
+                            state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
             if not node.steps:
                 struck = sorted(transition.conflicts - node.cut)
                 problem.note(fruit.fruit_id, "conflict", "every swing to it would pass too close to "

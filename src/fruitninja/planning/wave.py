@@ -267,14 +267,17 @@ class WavePlanner:
             problem.exclude(owners[failing])
             return None
         cuts = [step.candidate for step in steps]
-        trajectory, start_s, end_s, note = self.make_trajectory(problem, start_s, segments, cuts)
+        # The spline of ``kto`` passes through the swept cut states too, so it sweeps through those fruit
+        # as the segments do.
+        every_cut = sorted([*cuts, *(c for step in steps for c in step.swept)], key=lambda c: c.time_s)
+        trajectory, start_s, end_s, note = self.make_trajectory(problem, start_s, segments, every_cut)
         plan = SwingPlan(
             solver=self.name, fruit_id=cuts[0].fruit_id, success=True, solve_time_s=0.0,
             plan_time_s=request.plan_time_s, trajectory=trajectory, start_time_s=start_s,
             end_time_s=end_s, predicted_cut_time_s=cuts[0].time_s,
             predicted_cut_point_W=cuts[0].cut.point_W, predicted_blade_speed_mps=cuts[0].cut.blade_speed_mps,
             observed_point_W=cuts[0].fruit.position_at(request.plan_time_s),
-            cuts=tuple(problem.planned_cut(c) for c in cuts),
+            cuts=tuple(problem.planned_cut(c, swept=all(c is not a for a in cuts)) for c in every_cut),
             skipped=problem.skipped(best), cut_point_uncertainty_m=cuts[0].confidence.uncertainty_m,
             blade_alone_ratio=cuts[0].cut.blade_alone_ratio, purpose="swing",
             message="ok" if not note else f"ok ({note})")
@@ -504,11 +507,43 @@ class PlanningRound:
                 if not node.steps:
                     self.note(candidate.fruit_id, "conflict", "every swing found would strike it before the cut")
                 continue
+            conflicts = self._conflicts_of((*key, index), motion.sweep, ignore)
+            swept = self._swept_cuts((*key, index), motion.sweep, conflicts)
             result.append(Transition(kind=motion.kind, start_s=motion.start_s, segments=motion.segments,
                                      stop_segments=motion.stop_segments, swing_start_s=motion.swing_start_s,
-                                     conflicts=self._conflicts_of((*key, index), motion.sweep, ignore),
-                                     sweep=motion.sweep))
+                                     conflicts=conflicts - {c.fruit_id for c in swept}, sweep=motion.sweep,
+                                     swept=swept))
         return result
+
+    def _swept_cuts(self, key: tuple, sweep: BladeSweep, conflicts: frozenset[int]) -> tuple[Candidate, ...]:
+        """The fruit among ``conflicts`` that the blade, moving along ``sweep``, cuts on its way (memo)."""
+        found = []
+        for fruit in self.fruits:
+            if fruit.fruit_id in conflicts:
+                swept = self.planner.memo.get(("swept", key, self._keys[fruit.fruit_id]),
+                                              lambda f=fruit: self._make_swept(sweep, f))
+                if swept is not None:
+                    found.append(swept)
+        return tuple(found)
+
+    def _make_swept(self, sweep: BladeSweep, fruit: FruitPrediction) -> Candidate | None:
+        """The cut of ``fruit`` where the blade moving along ``sweep`` first touches it, when that touch is
+        edge first with the margins a planned cut keeps (speed ``SPEED_MARGIN`` times the least that cuts,
+        the edge angle ``EDGE_ANGLE_MARGIN_DEG`` inside the limit) and its cut point is known well enough;
+        None otherwise (the touch would be a bump)."""
+        planner = self.planner
+        touch = sweep.first_touch(planner.clearance.gaps(sweep, fruit))
+        if touch is None:
+            return None
+        time_s, q, v = touch
+        requirement = planner.requirements.for_prediction(fruit)
+        cut = planner.cut_states.swept(fruit, requirement, time_s, q, v)
+        if (cut is None or cut.speed_ratio < SPEED_MARGIN
+                or cut.edge_angle_deg > requirement.max_edge_angle_deg - EDGE_ANGLE_MARGIN_DEG):
+            return None
+        candidate, *_ = self._make_candidate(fruit, time_s, ("swept", self._keys[fruit.fruit_id], time_s),
+                                             lambda _: cut)
+        return candidate if candidate is not None and candidate.confidence.fits else None
 
     def tail(self, node: Node) -> Tail | None:
         """The first ending of ``node`` (its follow-through, else a dodge to a safe pose) clear of every
@@ -555,8 +590,9 @@ class PlanningRound:
         if owner is not None:
             self.excluded.add(id(owner.segments))
 
-    def planned_cut(self, candidate: Candidate) -> PlannedCut:
-        """What the plan reports of one cut."""
+    def planned_cut(self, candidate: Candidate, swept: bool = False) -> PlannedCut:
+        """What the plan reports of one cut. A swept cut (one the swing makes on its way to another) has no
+        cut state of its own to keep: a re-plan finds it again along the swing."""
         cut = candidate.cut
         return PlannedCut(fruit_id=candidate.fruit_id, time_s=cut.time_s, point_W=cut.point_W,
                           blade_speed_mps=cut.blade_speed_mps, blade_normal_speed_mps=cut.blade_normal_speed_mps,
@@ -566,7 +602,7 @@ class PlanningRound:
                           cut_point_uncertainty_m=candidate.confidence.uncertainty_m,
                           fits_tolerance=candidate.confidence.fits,
                           observed_point_W=candidate.fruit.position_at(self.request.plan_time_s),
-                          q=cut.q.copy(), qdot=cut.qdot.copy())
+                          q=None if swept else cut.q.copy(), qdot=None if swept else cut.qdot.copy())
 
     def skipped(self, best: Node) -> tuple[SkippedFruit, ...]:
         """Every fruit in view that ``best`` does not cut, with the reason."""
