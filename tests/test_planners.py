@@ -294,3 +294,21 @@ def test_a_fruit_beside_the_target_along_the_edge_is_cut_by_the_same_stroke(ninj
     flat_side = _beside(ninja, alone, request.prediction, np.array([0.0, 0.0, 0.09]), 1)
     other = plan_swing(dataclasses.replace(request, predictions=(request.prediction, flat_side)))
     assert all(c.q is not None for c in other.cuts), other.summary()
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_two_fruit_side_by_side_off_the_blades_line_get_a_stroke_through_both(ninja, solver):
+    """A second fruit beside the blade's flat at the cut: the planned swing alone would pass beside it.
+    The planner then chooses a cut state with the edge meeting both (a paired cut): one stroke, two fruit,
+    each edge first and fast enough."""
+    plan_swing = _planner(ninja, solver)
+    request = _request(ninja, 3)
+    alone = plan_swing(request)
+    beside = _beside(ninja, alone, request.prediction, np.array([0.0, -0.12, 0.09]), 1)
+    both = plan_swing(dataclasses.replace(request, predictions=(request.prediction, beside)))
+    assert both.success and not both.skipped, both.message
+    assert sorted(c.fruit_id for c in both.cuts) == [0, 1]
+    assert [c.q is None for c in both.cuts].count(True) == 1, both.summary()
+    assert max(c.time_s for c in both.cuts) - min(c.time_s for c in both.cuts) < 0.05
+    for cut in both.cuts:
+        assert cut.edge_angle_deg <= 35.0 and cut.normal_speed_mps >= 1.25 * cut.required_normal_speed_mps

@@ -83,8 +83,23 @@ IMPULSE_WORK_ALLOWANCE = 1.2
 """The cut's work as a multiple of ``CutRequirement.cut_energy_j`` when bounding its impulse on the arm
 (pushing the pieces apart takes a little more than the section)."""
 
+PARTNER_DEPTH_M = (0.003, 0.03)
+PARTNER_INSET_M = 0.02
+PARTNER_PLANE_M = 0.015
+"""A cut state solved with a partner fruit has the edge between PARTNER_DEPTH_M (m) into the partner (the
+swing met it just before this cut, so the swing into the cut is the one that cuts it), the partner's centre
+PARTNER_INSET_M (m) inside the blade's cutting span and within PARTNER_PLANE_M (m) of the blade's plane."""
+
 CUT_TIME_GRID_S = 0.01
 """Cut times are tried on this grid of sim time (s)."""
+
+
+@dataclass(frozen=True)
+class Partner:
+    """A second fruit a cut state is solved to cut too, met by the edge just before the cut (a swept cut)."""
+
+    prediction: FruitPrediction
+    requirement: CutRequirement
 
 
 @dataclass(frozen=True)
@@ -191,14 +206,18 @@ class CutStateSolver:
         return [flat, up] if v_fruit[2] < -0.5 else [flat, -up]
 
     def solve(self, prediction: FruitPrediction, requirement: CutRequirement, t_cut: float,
-              reference_q: np.ndarray | None = None) -> CutState | None:
+              reference_q: np.ndarray | None = None, partner: Partner | None = None) -> CutState | None:
         """The cut state at ``t_cut`` (s) that cuts, or the best attempt, or None when nothing reaches.
 
-        The configuration is the one nearest ``reference_q`` (rad; default home) in joint travel time.
+        The configuration is the one nearest ``reference_q`` (rad; default home) in joint travel time. With
+        a ``partner``, the configuration also has the edge just into that fruit, along the blade's cutting
+        span: the swing into the cut meets it just before (a swept cut, which the caller judges along the
+        swing).
         """
         reference_q = self.ninja.home_q if reference_q is None else np.asarray(reference_q, dtype=float)
         p_cut = prediction.position_at(t_cut)
         v_fruit = prediction.velocity_at(t_cut)
+        also = None if partner is None else (partner.prediction.position_at(t_cut), partner.prediction.radius_m)
         best = None
         for direction in self.swing_directions(p_cut, v_fruit):
             speed_guess = ASSUMED_BLADE_SPEED_MPS
@@ -206,11 +225,11 @@ class CutStateSolver:
             for _ in range(2):
                 relative = speed_guess * direction - v_fruit
                 q = self._solve_cut_ik(p_cut, prediction.radius_m, relative / np.linalg.norm(relative), guess,
-                                       reference_q)
+                                       reference_q, also)
                 if q is None:
                     break
-                cut = self._natural_velocity(q, p_cut, v_fruit, t_cut, requirement, reference_q)
-                if cut is not None:
+                cut = self._natural_velocity(q, p_cut, v_fruit, t_cut, requirement, reference_q, partner)
+                if cut is not None or partner is not None:
                     return cut
                 cut = self._cut_velocity(q, p_cut, v_fruit, direction, t_cut, requirement)
                 if cut is None:
@@ -298,8 +317,10 @@ class CutStateSolver:
                                requirement.min_normal_speed_mps(blade_mass))
 
     def _natural_velocity(self, q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, t_cut: float,
-                          requirement: CutRequirement, rest_q: np.ndarray) -> CutState | None:
-        """The cut's joint velocity nearest the one a swing from rest at ``rest_q`` naturally reaches at ``q``.
+                          requirement: CutRequirement, rest_q: np.ndarray,
+                          partner: Partner | None = None) -> CutState | None:
+        """The cut's joint velocity nearest the one a swing from rest at ``rest_q`` naturally reaches at ``q``
+        (cutting ``partner`` too, when given).
 
         Accelerating uniformly along the straight joint-space line from ``rest_q`` to ``q``, as hard as the
         acceleration limits allow (at most ``NATURAL_ACCELERATION_SHARE`` of them), the arm arrives with
@@ -313,38 +334,45 @@ class CutStateSolver:
         if duration < 1e-3:
             return None
         natural = np.clip(2.0 * delta / duration, -self.v_cut, self.v_cut)
-        return self._continuing_velocity(q, p_cut, v_fruit, t_cut, requirement, natural)
+        return self._continuing_velocity(q, p_cut, v_fruit, t_cut, requirement, natural, partner)
 
     def _continuing_velocity(self, q: np.ndarray, p_cut: np.ndarray, v_fruit: np.ndarray, t_cut: float,
-                             requirement: CutRequirement, qdot_guess: np.ndarray) -> CutState | None:
+                             requirement: CutRequirement, qdot_guess: np.ndarray,
+                             partner: Partner | None = None) -> CutState | None:
         """The joint velocity nearest ``qdot_guess`` (weighted by the speed limits) that cuts at ``q``: the
         relative normal speed ``SPEED_MARGIN`` times the least that cuts, the relative velocity within the
         edge-angle limit less ``EDGE_ANGLE_MARGIN_DEG``, the blade turning out of its plane at most
-        ``MAX_BLADE_TILT_RATE``, within the cut's speed limits. A convex QP; None when infeasible."""
+        ``MAX_BLADE_TILT_RATE``, within the cut's speed limits. A convex QP; None when infeasible.
+
+        With a ``partner`` (a fruit the edge meets just before, at the same configuration), the joint
+        velocity cuts it too, with the same margins, and leaves room for both cuts' pushes."""
         ninja = self.ninja
         X_WK = ninja.katana_pose(q)
-        p_KF = X_WK.inverse().multiply(p_cut)
-        p_KC = np.array([ninja.blade.edge_x, p_KF[1], 0.0])
-        jacobian = ninja.point_jacobian(q, p_KC)
         R_WK = X_WK.rotation().matrix()
         edge_W = R_WK[:, 0]
-        blade_mass = ninja.effective_mass(q, p_KC, edge_W)
-        required = requirement.min_normal_speed_mps(blade_mass)
         n = ninja.num_joints
-        J_K = R_WK.T @ jacobian[3:]
-        v_K = R_WK.T @ v_fruit
-        slope = np.tan(np.radians(max(requirement.max_edge_angle_deg - EDGE_ANGLE_MARGIN_DEG, 1.0)))
         prog = MathematicalProgram()
         qdot = prog.NewContinuousVariables(n, "qdot")
-        # Relative velocity in K: J_K q̇ − v_K. Normal component at least the margin; the others within the cone.
-        prog.AddLinearConstraint(J_K[0:1], [SPEED_MARGIN * required + v_K[0]], [np.inf], qdot)
-        for row in (1, 2):
-            for sign in (1.0, -1.0):
-                prog.AddLinearConstraint((sign * J_K[row] - slope * J_K[0])[None, :], [-np.inf],
-                                         [sign * v_K[row] - slope * v_K[0]], qdot)
-        tilt_rows = (R_WK.T @ jacobian[:3])[:2]
+        lower, upper = -self.v_cut, self.v_cut
+        first = None
+        fruits = [(p_cut, v_fruit, requirement)]
+        if partner is not None:
+            fruits.append((partner.prediction.position_at(t_cut), partner.prediction.velocity_at(t_cut),
+                           partner.requirement))
+        for index, (centre_W, velocity_W, needs) in enumerate(fruits):
+            p_KC = np.array([ninja.blade.edge_x, X_WK.inverse().multiply(centre_W)[1], 0.0])
+            jacobian = ninja.point_jacobian(q, p_KC)
+            blade_mass = ninja.effective_mass(q, p_KC, edge_W)
+            required = needs.min_normal_speed_mps(blade_mass)
+            if index == 0:
+                first = (p_KC, jacobian, blade_mass, required)
+                stop_lower, stop_upper = self._cut_speed_bounds(q, p_KC, edge_W, blade_mass, needs)
+            else:
+                stop_lower, stop_upper = self._push_bounds(q, p_KC, edge_W, blade_mass, needs)
+            lower, upper = np.maximum(lower, stop_lower), np.minimum(upper, stop_upper)
+            self._add_cut_constraints(prog, qdot, R_WK.T @ jacobian[3:], R_WK.T @ velocity_W, required, needs)
+        tilt_rows = (R_WK.T @ first[1][:3])[:2]
         prog.AddLinearConstraint(tilt_rows, np.full(2, -MAX_BLADE_TILT_RATE), np.full(2, MAX_BLADE_TILT_RATE), qdot)
-        lower, upper = self._cut_speed_bounds(q, p_KC, edge_W, blade_mass, requirement)
         if np.any(lower > upper):
             return None
         prog.AddBoundingBoxConstraint(lower, upper, qdot)
@@ -353,8 +381,23 @@ class CutStateSolver:
         result = self._qp_solver.Solve(prog, None, None)
         if not result.is_success():
             return None
+        p_KC, jacobian, blade_mass, required = first
         return self._cut_state(q, p_cut, v_fruit, t_cut, requirement, result.GetSolution(qdot), p_KC, jacobian,
                                edge_W, blade_mass, required)
+
+    @staticmethod
+    def _add_cut_constraints(prog: MathematicalProgram, qdot, J_K: np.ndarray, v_K: np.ndarray, required: float,
+                             requirement: CutRequirement) -> None:
+        """Linear constraints on ``qdot`` that cut a fruit moving at ``v_K`` (m/s, K) met by the blade point
+        of translational Jacobian ``J_K`` (in K): the relative velocity J_K·q̇ − v_K has a normal component
+        at least ``SPEED_MARGIN`` times ``required`` (m/s), and the others within the edge-angle cone less
+        its margin."""
+        slope = np.tan(np.radians(max(requirement.max_edge_angle_deg - EDGE_ANGLE_MARGIN_DEG, 1.0)))
+        prog.AddLinearConstraint(J_K[0:1], [SPEED_MARGIN * required + v_K[0]], [np.inf], qdot)
+        for row in (1, 2):
+            for sign in (1.0, -1.0):
+                prog.AddLinearConstraint((sign * J_K[row] - slope * J_K[0])[None, :], [-np.inf],
+                                         [sign * v_K[row] - slope * v_K[0]], qdot)
 
     def _cut_speed_bounds(self, q: np.ndarray, p_KC: np.ndarray, edge_W: np.ndarray, blade_mass: float,
                           requirement: CutRequirement) -> tuple[np.ndarray, np.ndarray]:
@@ -377,7 +420,8 @@ class CutStateSolver:
         return np.maximum(lower, -2.0 * room_down / stop_s), np.minimum(upper, 2.0 * room_up / stop_s)
 
     def _solve_cut_ik(self, p_cut: np.ndarray, radius_m: float, edge_direction_W: np.ndarray,
-                      guess: np.ndarray, start_q: np.ndarray) -> np.ndarray | None:
+                      guess: np.ndarray, start_q: np.ndarray,
+                      also: tuple[np.ndarray, float] | None = None) -> np.ndarray | None:
         """A configuration with the cutting edge touching the fruit (centre ``p_cut``, radius ``radius_m``)
         from the side the edge faces, the edge normal near ``edge_direction_W``, as near ``start_q`` as it
         can be; None if none is found.
@@ -393,6 +437,14 @@ class CutStateSolver:
         ik.AddPositionConstraint(ninja.world_frame, p_cut, ninja.katana_frame,
                                  [touch_x - 0.003, BLADE_REGION_Y_K[0], -0.01],
                                  [touch_x + 0.003, BLADE_REGION_Y_K[1], 0.01])
+        if also is not None:
+            # The partner (``also``: its centre and radius) just met by the edge, in the blade's plane.
+            partner_x = ninja.blade.edge_x + also[1]
+            ik.AddPositionConstraint(ninja.world_frame, also[0], ninja.katana_frame,
+                                     [partner_x - PARTNER_DEPTH_M[1], BLADE_REGION_Y_K[0] + PARTNER_INSET_M,
+                                      -PARTNER_PLANE_M],
+                                     [partner_x - PARTNER_DEPTH_M[0], BLADE_REGION_Y_K[1] - PARTNER_INSET_M,
+                                      PARTNER_PLANE_M])
         ik.AddAngleBetweenVectorsConstraint(ninja.katana_frame, [1.0, 0.0, 0.0], ninja.world_frame,
                                             edge_direction_W, 0.0, np.radians(EDGE_CONE_DEG))
         # A swing's duration grows with each joint's travel over its speed limit: minimise the sum of

@@ -57,6 +57,10 @@ class Candidate:
     confidence: CutConfidence
     chance: float
     key: tuple
+    # How the cut state was chosen: "swing" (the blade swings through the fruit) or "paired" (also to meet
+    # ``partner_id`` just before: a designed swept cut, one stroke through both).
+    variant: str = "swing"
+    partner_id: int | None = None
 
     @property
     def fruit_id(self) -> int:
@@ -162,16 +166,24 @@ def value_of(steps: tuple[Step, ...], now_s: float) -> float:
     return chances + MARGIN_WEIGHT * margins - FINISH_WEIGHT * (steps[-1].candidate.time_s - now_s)
 
 
-def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: float) -> Node | None:
-    """``node`` followed by a cut of ``fruit``: its options in turn, the first one reachable."""
+def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: float) -> list[Node]:
+    """``node`` followed by a cut of ``fruit``: its options in turn, the first one of each variant that is
+    reachable (see ``Candidate.variant``). The options stop at the cut time where a swing (or a paired cut)
+    is first reachable, or where the tries run out; the other variants get the same cut times."""
     tries = 0
     too_soon: list[float] = []
+    found: dict[str, Node] = {}
+    last_time_s = None
     for candidate in problem.options(node, fruit):
-        if any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon):
+        if last_time_s is not None and candidate.time_s != last_time_s:
+            break
+        if candidate.variant in found or any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon):
             continue
-        tries += 1
+        # A paired cut state is an extra try at a cut time, not a try of its own.
+        extra = candidate.variant != "swing"
+        tries += 0 if extra else 1
         transitions = problem.transitions(node, candidate)
-        if not transitions:
+        if not transitions and not extra:
             # No motion gets there in time: cut times a little earlier need about as long a swing, with
             # less time for it; skip them.
             too_soon.append(candidate.time_s)
@@ -179,15 +191,18 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
             if transition.conflicts <= node.cut:
                 swept = tuple(c for c in transition.swept if c.fruit_id not in node.cut)
                 steps = (*node.steps, Step(candidate, transition, swept))
-                return Node(steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
-                            state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
+                found[candidate.variant] = Node(
+                    steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
+                    state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
+                break
             if not node.steps:
                 struck = sorted(transition.conflicts - node.cut)
                 problem.note(fruit.fruit_id, "conflict", "every swing to it would pass too close to "
                              + problem.describe(struck))
-        if tries >= (MAX_TRANSITION_TRIES if node.steps else MAX_FIRST_CUT_TRIES):
-            break
-    return None
+        if "swing" in found or "paired" in found or tries >= (MAX_TRANSITION_TRIES if node.steps
+                                                              else MAX_FIRST_CUT_TRIES):
+            last_time_s = candidate.time_s
+    return list(found.values())
 
 
 @dataclass(frozen=True)
@@ -216,12 +231,10 @@ def search(problem: SequenceProblem, root: Node, fruits: list[FruitPrediction],
             for fruit in fruits:
                 if fruit.fruit_id in node.cut:
                     continue
-                child = extend(problem, node, fruit, now_s)
-                if child is None:
-                    continue
-                key = (child.cut, child.last.key)
-                if key not in children or children[key].value < child.value:
-                    children[key] = child
+                for child in extend(problem, node, fruit, now_s):
+                    key = (child.cut, child.last.key)
+                    if key not in children or children[key].value < child.value:
+                        children[key] = child
         if not children:
             break
         beam = sorted(children.values(), key=lambda n: n.value, reverse=True)[:beam_width]

@@ -7,7 +7,9 @@ velocity, acceleration), a plan
    (``fruitninja.planning.intercept``), with the chance it slices and how well its cut point is known
    (``fruitninja.planning.commit``);
 2. searches over sequences of cuts (``fruitninja.planning.sequence``): between two cuts the arm either
-   swings straight on (a combo) or comes to rest and swings again; every motion keeps the joint limits and
+   swings straight on (a combo) or comes to rest and swings again; a swing may also cut fruit it meets on
+   its way edge first (a swept cut: two fruit side by side in one stroke, with cut states chosen to meet
+   both where they fly close together); every motion keeps the joint limits and
    keeps the blade clear of every fruit it is not cutting and of every bomb
    (``fruitninja.planning.clearance``); a sequence ends at a resting pose clear of everything still in
    flight (the follow-through's end, or a dodge to a safe pose);
@@ -34,7 +36,13 @@ import numpy as np
 
 from fruitninja.planning.clearance import BladeSweep, Clearance
 from fruitninja.planning.commit import cut_confidence
-from fruitninja.planning.intercept import BLADE_REGION_Y_K, EDGE_ANGLE_MARGIN_DEG, SPEED_MARGIN, CutStateSolver
+from fruitninja.planning.intercept import (
+    BLADE_REGION_Y_K,
+    EDGE_ANGLE_MARGIN_DEG,
+    SPEED_MARGIN,
+    CutStateSolver,
+    Partner,
+)
 from fruitninja.planning.motion import (
     ArmState,
     MotionLimits,
@@ -120,6 +128,10 @@ that consultation plans from."""
 
 REACHABLE_LATER_TRIES = 4
 """Cut times ``reachable_later`` tries before it answers no (each costs a cut-state solve)."""
+
+PARTNER_REACH_M = 0.3
+"""Two fruit whose centres are this close (m) at a cut time fit on the blade's cutting span together: a cut
+state for one is also tried with the edge meeting the other (one stroke, two fruit)."""
 
 REASON_ORDER = ("conflict", "time", "tail", "torque", "angle", "reach", "none")
 """Which reason a plan gives for a fruit it cannot cut, when several apply (most telling first)."""
@@ -391,7 +403,8 @@ class PlanningRound:
 
         While the arm moves (after a cut, or a plan taken over mid-swing) the first option continues the
         swing through the fruit (a combo). Then the fruit's best cut times, with cut states chosen near
-        where the arm comes to rest after ``node``.
+        where the arm comes to rest after ``node``; at each, when another fruit not yet cut is then within
+        ``PARTNER_REACH_M``, first a cut state whose swing meets that fruit too (a paired cut).
         """
         first = not node.steps
         if first:
@@ -406,9 +419,41 @@ class PlanningRound:
         earliest = node.time_s + (MIN_FIRST_CUT_S if first else MIN_CUT_GAP_S)
         for time_s in self._ranked_times(fruit):
             if time_s >= earliest - 1e-9:
+                partner = self._partner(node, fruit, time_s)
+                if partner is not None:
+                    paired = self.paired_candidate(fruit, partner, time_s, reference)
+                    if paired is not None:
+                        yield paired
                 candidate = self.candidate(fruit, time_s, reference, record=first)
                 if candidate is not None:
                     yield candidate
+
+    def _partner(self, node: Node, fruit: FruitPrediction, time_s: float) -> FruitPrediction | None:
+        """The fruit nearest ``fruit`` at ``time_s`` (s) that ``node`` has not cut, when near enough for the
+        blade to meet both in one stroke (``PARTNER_REACH_M``); None otherwise."""
+        here = fruit.position_at(time_s)
+        best, best_distance = None, PARTNER_REACH_M
+        for other in self.fruits:
+            if other.fruit_id == fruit.fruit_id or other.fruit_id in node.cut:
+                continue
+            distance = float(np.linalg.norm(other.position_at(time_s) - here))
+            if distance <= best_distance:
+                best, best_distance = other, distance
+        return best
+
+    def paired_candidate(self, fruit: FruitPrediction, partner: FruitPrediction, time_s: float,
+                         reference_q: np.ndarray) -> Candidate | None:
+        """The cut of ``fruit`` at ``time_s`` whose swing meets ``partner`` just before (memo); None when no
+        such cut state cuts ``fruit`` (whether the swing also cuts ``partner`` is judged along each motion
+        into it: a swept cut)."""
+        key = (self._keys[fruit.fruit_id], self._keys[partner.fruit_id], round(time_s * 1000.0),
+               reference_q.tobytes())
+        found = self.planner.memo.get(("paired", key), lambda: self._make_candidate(
+            fruit, time_s, key, lambda requirement: self.planner.cut_states.solve(
+                fruit, requirement, time_s, reference_q,
+                partner=Partner(partner, self.planner.requirements.for_prediction(partner)))))
+        candidate = self._take(fruit, found, record=False)
+        return None if candidate is None else replace(candidate, variant="paired", partner_id=partner.fruit_id)
 
     def candidate(self, fruit: FruitPrediction, time_s: float, reference_q: np.ndarray,
                   record: bool = True) -> Candidate | None:
