@@ -139,35 +139,38 @@ class BlobSums:
             np.subtract(points[axis], self.spread(origins[:, axis]), out=out[axis])
         return out
 
-    def normal_equations(self, slope: np.ndarray, residual: np.ndarray,
-                         weight: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def normal_equations(self, slope: np.ndarray, residual: np.ndarray, weight: np.ndarray | None,
+                         with_spread: bool = False) -> tuple[np.ndarray, ...]:
         """Σ w g gᵀ (count, 3, 3), Σ w g e (count, 3) and Σ w e² (count,) for per-pixel gradients g
-        (3, pixels), residuals e (pixels,) and weights w (pixels,) or None for 1."""
+        (3, pixels), residuals e (pixels,) and weights w (pixels,) or None for 1. With ``with_spread`` (and
+        weights) also Σ w² g gᵀ (count, 3, 3) and Σ w (count,), what a weighted least-squares fit's
+        covariance (its sandwich) needs beside its normal matrix, from the same pass over the pixels.
+
+        All products go into one work array and one ``reduceat`` sums them: each further array or call
+        would be another pass over memory for a few dozen numbers per blob.
+        """
         pixels = slope.shape[1]
         weighted = slope if weight is None else np.multiply(slope, weight,
                                                             out=self._work.get("weighted", 3, pixels, slope.dtype))
-        products = self._work.get("products", 10, pixels, slope.dtype)
+        rows = 17 if with_spread else 10
+        products = self._work.get("products", 17, pixels, slope.dtype)[:rows]
         np.multiply(weighted[0], slope, out=products[0:3])
         np.multiply(weighted[1], slope[1:], out=products[3:5])
         np.multiply(weighted[2], slope[2], out=products[5])
         np.multiply(weighted, residual, out=products[6:9])
-        np.multiply(residual if weight is None else weight * residual, residual, out=products[9])
+        np.multiply(residual if weight is None else np.multiply(weight, residual, out=products[9]), residual,
+                    out=products[9])
+        if with_spread:
+            np.multiply(weighted[0], weighted, out=products[10:13])
+            np.multiply(weighted[1], weighted[1:], out=products[13:15])
+            np.multiply(weighted[2], weighted[2], out=products[15])
+            products[16] = weight
         totals = self(products)
         normal = totals[SYMMETRIC].transpose(2, 0, 1) + 1e-9 * np.eye(3)
-        return normal, totals[6:9].T, totals[9]
-
-    def weighted_spread(self, slope: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Σ w² g gᵀ (count, 3, 3) and Σ w (count,) for per-pixel gradients g (3, pixels) and weights w:
-        what a weighted least-squares fit's covariance (its sandwich) needs beside its normal matrix."""
-        pixels = slope.shape[1]
-        weighted = np.multiply(slope, weight * weight, out=self._work.get("weighted", 3, pixels, slope.dtype))
-        products = self._work.get("products", 10, pixels, slope.dtype)
-        np.multiply(weighted[0], slope, out=products[0:3])
-        np.multiply(weighted[1], slope[1:], out=products[3:5])
-        np.multiply(weighted[2], slope[2], out=products[5])
-        products[6] = weight
-        totals = self(products[:7])
-        return totals[SYMMETRIC].transpose(2, 0, 1), totals[6]
+        result = normal, totals[6:9].T, totals[9]
+        if with_spread:
+            result += (totals[10:16][SYMMETRIC].transpose(2, 0, 1), totals[16])
+        return result
 
 
 def solve(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Protocol
 
 import numpy as np
@@ -74,6 +74,37 @@ class Detection:
         return self.center_W + (radius_m - self.radius_m) * self.ray_W
 
 
+_DETECTION_FIELDS = tuple(fields(Detection))
+_DETECTION_SETTERS = {f.name: getattr(Detection, f.name).__set__ for f in _DETECTION_FIELDS}
+"""Each field's slot setter: a frozen dataclass's ``__init__`` sets its fields through ``object.__setattr__``
+one keyword at a time, about 2.5 µs per ``Detection``; the slots' own setters, field by field over a batch,
+take a third of that."""
+
+
+def detections_from_columns(count: int, **columns: Sequence) -> list[Detection]:
+    """``count`` detections from one sequence per field (``columns[name][i]`` is detection i's ``name``),
+    equal to calling ``Detection(...)`` for each: a detector reporting dozens of objects per image builds
+    them this way at a third of the cost. Fields left out take their defaults."""
+    unknown = set(columns) - set(_DETECTION_SETTERS)
+    if unknown:
+        raise TypeError(f"Detection has no field {sorted(unknown)[0]!r}")
+    made = [object.__new__(Detection) for _ in range(count)]
+    for f in _DETECTION_FIELDS:
+        if f.name in columns:
+            values = columns[f.name]
+            if len(values) != count:
+                raise ValueError(f"{len(values)} values of {f.name!r} for {count} detections")
+        elif f.default is not MISSING:
+            values = [f.default] * count
+        elif f.default_factory is not MISSING:
+            values = [f.default_factory() for _ in range(count)]
+        else:
+            raise TypeError(f"detections_from_columns() needs {f.name!r}")
+        for _ in map(_DETECTION_SETTERS[f.name], made, values):  # (the setters return None)
+            pass
+    return made
+
+
 def isotropic_detection(center_W: Sequence[float], sigma_m: float, **fields) -> Detection:
     """A ``Detection`` at ``center_W`` (m) with standard deviation ``sigma_m`` (m) on every axis; defaults for a
     whole, fully visible fruit unless ``fields`` say otherwise (for tests and synthetic studies)."""
@@ -108,7 +139,7 @@ class PixelRays:
 def rotate_covariances(covariances_C: np.ndarray, X_WC: RigidTransform) -> np.ndarray:
     """Covariances (n, 3, 3) in C expressed in W: R Σ Rᵀ with R = R_WC."""
     R = X_WC.rotation().matrix()
-    return np.einsum("ij,njk,lk->nil", R, covariances_C, R)
+    return R @ covariances_C @ R.T  # (a three-operand einsum is several times slower)
 
 
 def hue_deg(rgb: Sequence[float]) -> float:

@@ -34,7 +34,7 @@ from pydrake.math import RigidTransform
 from fruitninja.perception.blobs import BlobSums, PixelRuns, Workspace, norms, ranges, solve, sort_order
 from fruitninja.perception.camera import Intrinsics
 from fruitninja.perception.config import PerceptionConfig
-from fruitninja.perception.detection import Detection, KindModel, PixelRays, rotate_covariances
+from fruitninja.perception.detection import Detection, KindModel, PixelRays, detections_from_columns
 
 GAUSS_NEWTON_ITERATIONS = 4
 """Most Gauss–Newton passes of the known-radius sphere fit of exact depth."""
@@ -324,15 +324,26 @@ class SphereDetector:
         blob = np.repeat(np.arange(len(counts)), counts)
         sums = BlobSums(counts, self._work)
 
+        # Every per-blob sum the classification needs in one pass: the points (3 rows, for the means), the
+        # pixel coordinates and their products (5, for the roundness) and, when kinds are told apart, the
+        # hues' sine and cosine (2).
         xn, yn = self._rays.get(intrinsics)
-        z = pixels.z.astype(np.float64)
-        points_C = self._work.get("points", 3, len(z))  # (3, pixels), m
-        np.multiply(xn[pixels.cols], z, out=points_C[0])
-        np.multiply(yn[pixels.rows], z, out=points_C[1])
-        points_C[2] = z
-        mean = sums(points_C) / sums.pixels  # (3, count): each blob's mean point in C (m), for all that follow
-        roundness = _roundness(pixels, sums)
-        kind, confidence = self._classify(mean, pixels.hue, sums, border, bomb, intrinsics)
+        moments = self._work.get("moments", 10 if len(self.fruit_kinds) > 1 else 8, len(pixels.z))
+        points_C = moments[:3]  # (3, pixels), m
+        u, v = moments[3], moments[4]
+        u[:], v[:] = pixels.cols, pixels.rows
+        np.multiply(np.take(xn, pixels.cols), pixels.z, out=points_C[0])
+        np.multiply(np.take(yn, pixels.rows), pixels.z, out=points_C[1])
+        points_C[2] = pixels.z
+        np.multiply(u, u, out=moments[5])
+        np.multiply(u, v, out=moments[6])
+        np.multiply(v, v, out=moments[7])
+        if len(moments) > 8:
+            np.take(_HUE_SINE_COSINE, pixels.hue, axis=1, out=moments[8:], mode="clip")
+        totals = sums(moments)
+        mean = totals[:3] / sums.pixels  # (3, count): each blob's mean point in C (m), for all that follow
+        roundness = _roundness(totals[3:8], sums.pixels)
+        kind, confidence = self._classify(mean, totals[8:], sums, border, bomb, intrinsics)
         radius = self._radius_of(kind, bomb)
         split, border, bomb, kind, confidence, roundness = self._split_crowded(
             blob, border, bomb, kind, confidence, roundness, mean, sums, pixels, intrinsics)
@@ -355,17 +366,19 @@ class SphereDetector:
         # A partial cap's fit is biased by what hides the rest (the image border, the blade): beyond its
         # noise, its centre is as uncertain as the missing share of the disc makes it.
         covariance = covariance * np.maximum(1.0, (PARTIAL_COVERAGE / np.maximum(coverage, 1e-3)) ** 2)[:, None, None]
-        centres_W = X_WC.multiply(centres[good].T).T
-        covariance_W = rotate_covariances(covariance[good], X_WC)
-        rays_W = X_WC.rotation().multiply((centres[good] / np.maximum(distance[good], 1e-9)[:, None]).T).T
+        # The pose as plain matrices: Drake's multiply costs more per call than the product of 50 points.
+        R_WC, p_WC = X_WC.rotation().matrix(), X_WC.translation()
+        centres_C = centres[good]
+        rays_C = centres_C / np.maximum(distance[good], 1e-9)[:, None]
+        bomb_good, kind_good = bomb[good].tolist(), kind[good].tolist()
         names = [self.bomb_kind.name if b else self.fruit_kinds[k].name
-                 for b, k in zip(bomb[good].tolist(), kind[good].tolist(), strict=True)]
-        return [Detection(center_W=c, covariance_W=s, pixels=int(n), coverage=f, rms_m=e, on_border=b,
-                          kind=name, is_bomb=is_bomb, radius_m=r, kind_confidence=q, ray_W=ray)
-                for c, s, n, f, e, b, name, is_bomb, r, q, ray in zip(
-                    centres_W, covariance_W, npix[good].tolist(), coverage[good].tolist(), rms[good].tolist(),
-                    border[good].tolist(), names, bomb[good].tolist(), radius[good].tolist(),
-                    confidence[good].tolist(), rays_W, strict=True)]
+                 for b, k in zip(bomb_good, kind_good, strict=True)]
+        return detections_from_columns(
+            len(names), center_W=list(centres_C @ R_WC.T + p_WC), covariance_W=list(
+                R_WC @ covariance[good] @ R_WC.T), pixels=npix[good].astype(int).tolist(),
+            coverage=coverage[good].tolist(), rms_m=rms[good].tolist(), on_border=border[good].tolist(), kind=names,
+            is_bomb=bomb_good, radius_m=radius[good].tolist(), kind_confidence=confidence[good].tolist(),
+            ray_W=list(rays_C @ R_WC.T))
 
     def _radius_of(self, kind: np.ndarray, bomb: np.ndarray) -> np.ndarray:
         """Radius (m) of each blob's class: its fruit kind's, or the bomb's."""
@@ -374,11 +387,12 @@ class SphereDetector:
             radius = np.where(bomb, self.bomb_kind.radius_m, radius)
         return radius
 
-    def _classify(self, mean: np.ndarray, hue: np.ndarray, sums: BlobSums, border: np.ndarray,
+    def _classify(self, mean: np.ndarray, hue_sums: np.ndarray, sums: BlobSums, border: np.ndarray,
                   bomb: np.ndarray, k: Intrinsics) -> tuple[np.ndarray, np.ndarray]:
         """Each blob's fruit kind (index into ``fruit_kinds``; 0 for bombs) and how sure its size makes it
         (0–1; 1 for bombs and when only one fruit kind may fly), for the blobs' mean points ``mean`` (3, count)
-        in C (m) and their pixels' ``hue`` sorted by blob as ``sums``.
+        in C (m) and the sums of their pixels' hues' sines and cosines ``hue_sums`` (2, count; unused with
+        one fruit kind).
 
         The silhouette's area A at the centre's distance gives the radius: a whole sphere of radius r whose
         centre is at depth Z, θ off the axis, covers A = π fx fy r² / (Z² cos θ), and the visible cap's mean
@@ -396,8 +410,7 @@ class SphereDetector:
         rho = np.sqrt(sums.pixels * cos_off_axis / (np.pi * k.fx * k.fy))
         estimate = rho * distance * cos_off_axis / np.maximum(1.0 - 2.0 * rho * cos_off_axis / 3.0, 1e-3)
         size = (np.log(estimate[:, None] / self._fruit_radii[None, :]) / SIZE_SIGMA_LOG) ** 2
-        # np.take and np.compress along the pixels: NumPy's [:, index] on a 2-D array is four times slower.
-        sine, cosine = sums(np.take(_HUE_SINE_COSINE, hue, axis=1))
+        sine, cosine = hue_sums
         mean_hue = np.rad2deg(np.arctan2(sine, cosine)) % 360.0
         penalty = np.zeros_like(size)
         if len(self._skin_hues):  # every kind's skin hues at once; a kind's gap is the least of its hues'
@@ -562,31 +575,40 @@ class SphereDetector:
         """
         ray, information = prior
         across = information[:, None, None] * (np.eye(3) - ray[:, :, None] * ray[:, None, :])  # P = p (I − u uᵀ)
-        # The (3, pixels) arrays live in the workspace: made afresh, each would cost ~50 page faults.
+        # The per-pixel arrays live in the workspace and are updated in place: made afresh, each (3, pixels)
+        # array would cost ~50 page faults, and every temporary is one more pass over memory.
         pixels = points_C.shape[1]
+        work = self._work
         owner = sums.spread(np.arange(len(centres)))  # each pixel's blob
         ranges_m = norms(points_C)
-        rays = np.divide(points_C, ranges_m, out=self._work.get("rays", 3, pixels))
-        slope, scratch = self._work.get("slope", 3, pixels), self._work.get("scratch", 3, pixels)
+        rays = np.divide(points_C, ranges_m, out=work.get("rays", 3, pixels))
+        slope, scratch = work.get("slope", 3, pixels), work.get("scratch", 3, pixels)
+        along, q_squared, q, weight, residual = work.get("ray_fit", 5, pixels)
         # Per-blob terms are computed per blob and then spread (the same numbers, fewer passes).
         limb = sums.spread((0.2 * radius) ** 2)
         weight_scale = sums.spread(4.0 / (radius * radius))
         for iteration in range(RAY_REFIT_ITERATIONS):
+            last = iteration == RAY_REFIT_ITERATIONS - 1
             c = np.take(centres.T, owner, axis=1, out=slope, mode="clip")  # (a "raise" take buffers its out)
-            along = np.einsum("ij,ij->j", rays, c)
-            q_squared = sums.spread(radius * radius - np.einsum("ij,ij->i", centres, centres)) + along**2
-            q = np.sqrt(np.maximum(q_squared, limb))
-            weight = np.clip(q_squared * weight_scale, 0.0, 1.0)
+            np.einsum("ij,ij->j", rays, c, out=along)
+            np.multiply(along, along, out=q_squared)
+            q_squared += sums.spread(radius * radius - np.einsum("ij,ij->i", centres, centres))
+            np.sqrt(np.maximum(q_squared, limb, out=q), out=q)
+            np.clip(np.multiply(q_squared, weight_scale, out=weight), 0.0, 1.0, out=weight)
             c -= np.multiply(along, rays, out=scratch)
             c /= q
             c += rays  # d s / d c
-            residual = ranges_m - (along - q)
-            normal, gradient, squares = sums.normal_equations(slope, residual, weight)
-            if iteration == RAY_REFIT_ITERATIONS - 1:
-                squared_weights, weights = sums.weighted_spread(slope, weight)
+            np.subtract(ranges_m, np.subtract(along, q, out=residual), out=residual)
+            sums_of_products = sums.normal_equations(slope, residual, weight, with_spread=last)
+            normal, gradient, squares = sums_of_products[:3]
             gradient = gradient - np.einsum("nij,nj->ni", across, centres)
-            centres = centres + solve(normal + across, gradient)
-        inverse = np.linalg.inv(normal + across)
+            if last:
+                # The covariance needs the inverse anyway: one inversion serves the step too.
+                squared_weights, weights = sums_of_products[3:]
+                inverse = np.linalg.inv(normal + across)
+                centres = centres + np.einsum("nij,nj->ni", inverse, gradient)
+            else:
+                centres = centres + solve(normal + across, gradient)
         variance = squares / np.maximum(weights - 3.0, 1.0)
         covariance = inverse @ (squared_weights * variance[:, None, None] + across) @ inverse
         return centres, covariance, np.sqrt(squares / np.maximum(weights, 1e-9))
@@ -667,12 +689,15 @@ class SphereDetector:
 
 
 
-def _roundness(pixels: _Pixels, sums: BlobSums) -> np.ndarray:
-    """Per blob: the smaller over the larger eigenvalue of its pixels' 2-D second moments (1: a disc)."""
-    coordinates = np.stack([pixels.cols, pixels.rows]).astype(np.float64)  # (u, v) per pixel
-    n = sums.pixels
-    du, dv = coordinates - sums.spread(sums(coordinates) / n)
-    a, b, c = sums(np.stack([du * du, du * dv, dv * dv])) / n
+def _roundness(coordinate_sums: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Per blob: the smaller over the larger eigenvalue of its pixels' 2-D second moments (1: a disc), from
+    the sums (5, count) of u, v, u², uv and v² over its ``pixels`` (count,) pixels (u, v: column, row).
+
+    The moments scaled by n², n Σu² − (Σu)² and the like, are whole numbers below 2⁵³ for any blob of an
+    image (sums of whole numbers in float64), so they are exact, and the ratio does not depend on the scale.
+    """
+    su, sv, suu, suv, svv = coordinate_sums
+    a, b, c = pixels * suu - su * su, pixels * suv - su * sv, pixels * svv - sv * sv
     half_gap = np.sqrt(0.25 * (a - c) ** 2 + b * b)
     larger, smaller = 0.5 * (a + c) + half_gap, 0.5 * (a + c) - half_gap
     return np.where(larger > 0, smaller / np.maximum(larger, 1e-12), 1.0)
