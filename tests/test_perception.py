@@ -15,7 +15,7 @@ from fruitninja.bench.perception import sample_centres_in_view
 from fruitninja.catalogue import ObjectSpec
 from fruitninja.models import home_katana_origin_W
 from fruitninja.perception.camera import add_depth_noise, depth_noise_per_m2
-from fruitninja.perception.detection import Detection, KindModel, hue_deg
+from fruitninja.perception.detection import Detection, KindModel, detections_from_columns, hue_deg
 from fruitninja.perception.detectors import make_detector
 from fruitninja.perception.render import FruitCamera
 from fruitninja.perception.source import scenario_kinds
@@ -299,3 +299,24 @@ def test_a_failed_fit_next_to_a_blob_merges_nothing(sphere, camera):
     merged = sphere._merge_fragments(points, blob, centres, np.zeros(2), np.tile(np.eye(3), (2, 1, 1)),
                                      np.array([15.0, 15.0]), *flags, camera.intrinsics)
     assert np.isnan(merged[0][0]).all() and np.array_equal(merged[0][1], centres[1])
+
+
+def test_detections_from_columns_equal_the_constructor():
+    """The batch path sets the same fields as ``Detection(...)``, defaults included, and rejects what the
+    constructor would."""
+    centres, covariances = [np.array([1.0, 2.0, 3.0]), np.zeros(3)], [np.eye(3), 2.0 * np.eye(3)]
+    columns = {"center_W": centres, "covariance_W": covariances, "pixels": [10, 20], "coverage": [1.0, 0.5],
+               "rms_m": [0.001, 0.002], "on_border": [False, True], "kind": ["apple", "bomb"]}
+    made = detections_from_columns(2, **columns)
+    for i, detection in enumerate(made):
+        expected = Detection(**{name: values[i] for name, values in columns.items()})
+        for name in Detection.__slots__:
+            got, want = getattr(detection, name), getattr(expected, name)
+            same = np.array_equal(got, want) or (isinstance(want, float) and np.isnan(want) and np.isnan(got))
+            assert same, name
+    with pytest.raises(TypeError):
+        detections_from_columns(1, center_W=centres[:1])  # covariance_W and others missing
+    with pytest.raises(TypeError):
+        detections_from_columns(2, colour=["red", "green"], **columns)
+    with pytest.raises(ValueError):
+        detections_from_columns(3, **columns)

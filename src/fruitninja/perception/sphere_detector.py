@@ -18,9 +18,13 @@ Speed (``fruitninja bench perception``): only the listing of the pixels with a d
 (and the camera renders only the window where objects can be); the sky has no depth, so the colour
 conversion and thresholds run on the listed pixels alone, a few percent of the image. Everything after
 works on the listed pixels: both classes are labelled in one pass, and the fit starts from the algebraic
-sphere fit and so needs a single Gauss–Newton pass for most blobs. Per-pixel work arrays are kept between
-calls (a fresh array of a few hundred kB costs a page fault per 4 KiB), and 2-D per-pixel arrays are indexed
-with ``np.take`` / ``np.compress`` (NumPy's ``[:, index]`` is several times slower).
+sphere fit and so needs a single Gauss–Newton pass for most blobs. Per-blob sums are fused: one
+``reduceat`` gives every moment the classification needs (means, roundness, hues), and one per fit step
+every product of its normal equations (with the covariance's, on the last step). Per-pixel work arrays are
+kept between calls (a fresh array of a few hundred kB costs a page fault per 4 KiB) and updated in place,
+and 2-D per-pixel arrays are indexed with ``np.take`` / ``np.compress`` (NumPy's ``[:, index]`` is several
+times slower). Past a few dozen objects the reports themselves count: the detections are built from
+columns (``detections_from_columns``), not one frozen dataclass constructor call each.
 """
 
 from __future__ import annotations
