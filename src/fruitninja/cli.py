@@ -222,20 +222,25 @@ def _yaml_value(value: object) -> str:
     return "null" if value is None else json.dumps(value) if not isinstance(value, str) else value
 
 
-@main.group()
+class BenchCommands(click.Group):
+    """`fruitninja bench`: each study is imported when it is named (importing them all, with SciPy and
+    Matplotlib, would add a second or more to every `fruitninja play`)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        from fruitninja.bench import command_names
+
+        return sorted(command_names())
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        from fruitninja.bench import load_command
+
+        return load_command(name)
+
+
+@main.group(cls=BenchCommands)
 def bench() -> None:
     """Studies over many episodes: `bench solvers` (the paper's solver study), `bench arcade` (waves of fruit and
     bombs), `bench sweep`, `bench perception` and more."""
-
-
-def _register_bench_commands() -> None:
-    from fruitninja.bench import commands
-
-    for command in commands():
-        bench.add_command(command)
-
-
-_register_bench_commands()
 
 
 if __name__ == "__main__":
