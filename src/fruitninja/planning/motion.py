@@ -8,7 +8,7 @@ rest), made a Drake ``PiecewisePolynomial``. Joint angles in rad, times in s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.polynomial import Polynomial
@@ -16,8 +16,14 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from fruitninja.planning.ninja import NinjaModel
 
-ACCELERATION_LIMITS = np.array([16.0, 16.0, 20.0, 22.0, 26.0, 32.0, 32.0])
-"""Joint accelerations our swings may use (rad/s²); torques are then checked against the iiwa 7 limits."""
+ACCELERATION_LIMITS = np.array([24.0, 24.0, 30.0, 33.0, 39.0, 48.0, 48.0])
+"""Joint accelerations our swings may use (rad/s²); torques are then checked against the iiwa 7 limits
+(and the quickest segments are the quickest that keep them). These are 1.5 times the limits of earlier
+versions, which made every swing in a wave slower than the torques need (waves of 3 and 5 fruit, oracle,
+seeds 0–9, ik: 20/30 and 25/50 sliced before, 21/30 and 28/50 with these). Twice the old limits sliced a
+little more still (22/30, 30/50) but left too little torque to bend a swing under way onto a moved
+prediction."""
+
 
 POSITION_MARGIN_RAD = 0.03
 """Swings keep this far inside the joint position limits (rad)."""
@@ -61,12 +67,14 @@ class ArmState:
 
 @dataclass(frozen=True)
 class Segment:
-    """A quintic from ``start`` to ``end`` over ``duration`` s; ``coefficients`` (6, joints), lowest first."""
+    """A quintic from ``start`` to ``end`` over ``duration`` s; ``coefficients`` (6, joints), lowest first.
+    ``torques_fit``: already found to keep the torque limits (``MotionLimits.segment_torques_ok``)."""
 
     start: ArmState
     end: ArmState
     duration: float
     coefficients: np.ndarray
+    torques_fit: bool = field(default=False, compare=False)
 
     @staticmethod
     def between(start: ArmState, end: ArmState, duration: float) -> Segment:
@@ -137,20 +145,25 @@ def natural_end_acceleration(q0: np.ndarray, v0: np.ndarray, q1: np.ndarray, v1:
 
 @dataclass(frozen=True)
 class MotionLimits:
-    """The limits our swings keep: positions (with a margin), speeds, accelerations, torques."""
+    """The limits our swings keep: positions (with a margin), speeds, accelerations, torques.
+
+    With ``ninja`` (the planning model), the quickest segment between two states (``shortest_segment``)
+    also keeps the torque limits: of the durations that keep the kinematic limits, the first whose planned
+    torques fit. (Stops are checked with the swing they end.)"""
 
     q_lower: np.ndarray
     q_upper: np.ndarray
     v_limit: np.ndarray
     a_limit: np.ndarray
     tau_limit: np.ndarray
+    ninja: NinjaModel | None = field(default=None, compare=False, repr=False)
 
     @staticmethod
     def for_arm(ninja: NinjaModel, velocity_limit_fraction: float) -> MotionLimits:
         """The iiwa 7's limits, its speeds scaled by ``velocity_limit_fraction``."""
         return MotionLimits(q_lower=ninja.q_lower + POSITION_MARGIN_RAD, q_upper=ninja.q_upper - POSITION_MARGIN_RAD,
                             v_limit=velocity_limit_fraction * ninja.v_max, a_limit=ACCELERATION_LIMITS.copy(),
-                            tau_limit=TORQUE_SHARE * ninja.tau_max)
+                            tau_limit=TORQUE_SHARE * ninja.tau_max, ninja=ninja)
 
     def kinematics_ok(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         """Whether samples keep the position, speed and acceleration limits; reduced over the last two axes
@@ -169,6 +182,25 @@ class MotionLimits:
         """True when inverse dynamics of every sample (gravity included) stays within ``tau_limit``."""
         return all(np.all(np.abs(ninja.inverse_dynamics(qi, vi, ai)) <= self.tau_limit)
                    for qi, vi, ai in zip(q, v, a, strict=True))
+
+    def segment_torques_ok(self, ninja: NinjaModel, segment: Segment) -> bool:
+        """True when ``segment``'s planned torques stay within ``tau_limit``, sampled
+        ``TORQUE_SAMPLES_PER_SECOND`` times a second (at least 8 intervals). A hold needs no check here."""
+        if segment.torques_fit or not np.any(segment.coefficients[1:]):
+            return True
+        _, q, v, a = segment.sample(max(8, int(np.ceil(segment.duration * TORQUE_SAMPLES_PER_SECOND))))
+        return self.torques_ok(ninja, q, v, a)
+
+    def first_fitting(self, ok: np.ndarray, make) -> Segment | None:
+        """The first ``make(i)`` among the indices where ``ok`` holds that keeps the torque limits too (only
+        the first is taken when there is no planning model to check with); None when none does."""
+        for i in np.flatnonzero(ok):
+            segment = make(int(i))
+            if self.ninja is None:
+                return segment
+            if self.segment_torques_ok(self.ninja, segment):
+                return replace(segment, torques_fit=True)
+        return None
 
 
 def shortest_segment(start: ArmState, end_q: np.ndarray, end_v: np.ndarray, limits: MotionLimits,
@@ -194,11 +226,9 @@ def shortest_segment(start: ArmState, end_q: np.ndarray, end_v: np.ndarray, limi
                                         durations)
     times = np.linspace(0.0, 1.0, SAMPLES_PER_SEGMENT + 1)[None, :] * T
     ok = limits.kinematics_ok(*evaluate_quintic(coefficients, times))
-    if not np.any(ok):
-        return None
-    i = int(np.argmax(ok))
-    return Segment(ArmState(start.q, start.v, departure[i].copy()), ArmState(end_q, end_v, arrival[i].copy()),
-                   float(durations[i]), coefficients[i])
+    return limits.first_fitting(ok, lambda i: Segment(ArmState(start.q, start.v, departure[i].copy()),
+                                                      ArmState(end_q, end_v, arrival[i].copy()),
+                                                      float(durations[i]), coefficients[i]))
 
 
 def cubic_segment(q0: np.ndarray, v0: np.ndarray, q1: np.ndarray, v1: np.ndarray, duration: float) -> Segment:

@@ -38,6 +38,11 @@ MAX_FIRST_CUT_TRIES = 7
 """Cut times of one fruit tried (each with a feasible cut state) when extending a partial sequence, and
 when it is the first cut."""
 
+ALTERNATIVE_GAP_S = 0.25
+ALTERNATIVE_TRIES = 3
+"""With several fruit in view, a fruit's cut is also tried at another moment at least ALTERNATIVE_GAP_S (s)
+from its first reachable one (up to ALTERNATIVE_TRIES more cut times)."""
+
 SIMILAR_SWING_WINDOW_S = 0.1
 """When no motion reaches a cut in time, cut times up to this much earlier (s) are not tried."""
 
@@ -166,24 +171,36 @@ def value_of(steps: tuple[Step, ...], now_s: float) -> float:
     return chances + MARGIN_WEIGHT * margins - FINISH_WEIGHT * (steps[-1].candidate.time_s - now_s)
 
 
-def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: float) -> list[Node]:
-    """``node`` followed by a cut of ``fruit``: its options in turn, the first one of each variant that is
-    reachable (see ``Candidate.variant``). The options stop at the cut time where a swing (or a paired cut)
-    is first reachable, or where the tries run out; the other variants get the same cut times."""
+def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: float,
+           alternatives: bool = False) -> list[Node]:
+    """``node`` followed by a cut of ``fruit``: its options in turn, the first reachable one of each variant
+    (see ``Candidate.variant``) at the cut time where a swing (or a paired cut) is first reachable, or where
+    the tries run out. With ``alternatives``, also the first reachable swing at a cut time at least
+    ``ALTERNATIVE_GAP_S`` from that one (another moment of the fruit's flight: on its way down rather than
+    up, say), so that the search weighs which moment leaves the arm free for the other fruit."""
     tries = 0
+    alternative_tries = 0
     too_soon: list[float] = []
     found: dict[str, Node] = {}
-    last_time_s = None
+    chosen_time_s = None
     for candidate in problem.options(node, fruit):
-        if last_time_s is not None and candidate.time_s != last_time_s:
-            break
-        if candidate.variant in found or any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon):
+        if any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon):
             continue
-        # A paired cut state is an extra try at a cut time, not a try of its own.
-        extra = candidate.variant != "swing"
-        tries += 0 if extra else 1
+        if chosen_time_s is not None and candidate.time_s != chosen_time_s:
+            if not alternatives or "alternative" in found or alternative_tries >= ALTERNATIVE_TRIES:
+                break
+            if candidate.variant != "swing" or abs(candidate.time_s - chosen_time_s) < ALTERNATIVE_GAP_S:
+                continue
+            alternative_tries += 1
+            slot = "alternative"
+        else:
+            slot = candidate.variant
+            if slot in found:
+                continue
+            # A paired cut state is an extra try at a cut time, not a try of its own.
+            tries += 1 if slot == "swing" else 0
         transitions = problem.transitions(node, candidate)
-        if not transitions and not extra:
+        if not transitions and candidate.variant == "swing":
             # No motion gets there in time: cut times a little earlier need about as long a swing, with
             # less time for it; skip them.
             too_soon.append(candidate.time_s)
@@ -191,17 +208,18 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
             if transition.conflicts <= node.cut:
                 swept = tuple(c for c in transition.swept if c.fruit_id not in node.cut)
                 steps = (*node.steps, Step(candidate, transition, swept))
-                found[candidate.variant] = Node(
-                    steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
-                    state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
+                found[slot] = Node(steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
+                                   state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
                 break
             if not node.steps:
                 struck = sorted(transition.conflicts - node.cut)
                 problem.note(fruit.fruit_id, "conflict", "every swing to it would pass too close to "
                              + problem.describe(struck))
-        if "swing" in found or "paired" in found or tries >= (MAX_TRANSITION_TRIES if node.steps
-                                                              else MAX_FIRST_CUT_TRIES):
-            last_time_s = candidate.time_s
+        if chosen_time_s is None and ("swing" in found or "paired" in found
+                                      or tries >= (MAX_TRANSITION_TRIES if node.steps else MAX_FIRST_CUT_TRIES)):
+            chosen_time_s = candidate.time_s
+            if "swing" not in found and "paired" not in found:
+                alternative_tries = ALTERNATIVE_TRIES  # nothing reachable: no alternative to it either
     return list(found.values())
 
 
@@ -231,7 +249,7 @@ def search(problem: SequenceProblem, root: Node, fruits: list[FruitPrediction],
             for fruit in fruits:
                 if fruit.fruit_id in node.cut:
                     continue
-                for child in extend(problem, node, fruit, now_s):
+                for child in extend(problem, node, fruit, now_s, alternatives=len(fruits) > 1):
                     key = (child.cut, child.last.key)
                     if key not in children or children[key].value < child.value:
                         children[key] = child

@@ -355,11 +355,7 @@ class WavePlanner:
     def _torque_failure(self, segments: list[Segment]) -> int | None:
         """Index of the first segment whose planned torques exceed the limits (None when all keep them)."""
         for index, segment in enumerate(segments):
-            if _is_hold(segment):
-                continue
-            count = max(8, int(np.ceil(segment.duration * 60.0)))
-            _, q, v, a = segment.sample(count)
-            if not self.limits.torques_ok(self.ninja, q, v, a):
+            if not self.limits.segment_torques_ok(self.ninja, segment):
                 return index
         return None
 
