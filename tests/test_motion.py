@@ -214,3 +214,29 @@ def test_torque_failure_catches_a_short_overload_inside_a_segment(ninja, wave_pl
     at_rest = [np.abs(ninja.inverse_dynamics(q, np.zeros(7), np.zeros(7))) for q in (swing.start.q, swing.end.q)]
     planner = _planner_with_torque_limit(wave_planner, np.maximum(*at_rest) + 0.5)
     assert planner._torque_failure([swing]) == 0
+
+
+def test_the_quickest_segment_with_a_planning_model_is_the_quickest_whose_torques_fit(ninja):
+    """Without a model the quickest segment only keeps the kinematic limits; with one (the planners' limits)
+    it is the quickest that also keeps the torque limits, and it is marked so the swing's final torque check
+    need not sample it again. A fast swing of the shoulder and elbow from home shows the difference."""
+    from dataclasses import replace
+
+    from fruitninja.planning.motion import shortest_segment
+
+    limits = MotionLimits.for_arm(ninja, 0.9)
+    # Torque limits low enough that the kinematically quickest swing breaks them.
+    tight = replace(limits, tau_limit=0.3 * ninja.tau_max)
+    kinematic = replace(tight, ninja=None)
+    start = ArmState.at_rest(ninja.home_q)
+    end_q = ninja.home_q + np.array([0.3, -0.4, 0.3, 0.9, 0.0, 0.0, 0.0])
+    end_v = np.array([1.2, -1.3, 1.3, 1.9, 0.0, 0.0, 0.0])
+    quickest = shortest_segment(start, end_q, end_v, kinematic, start_acceleration="natural")
+    fitting = shortest_segment(start, end_q, end_v, tight, start_acceleration="natural")
+    assert quickest is not None and fitting is not None
+    assert not quickest.torques_fit and not tight.segment_torques_ok(ninja, quickest)
+    assert fitting.torques_fit and fitting.duration > quickest.duration
+    _, q, v, a = fitting.sample(max(8, int(np.ceil(fitting.duration * 60.0))))
+    assert tight.torques_ok(ninja, q, v, a)
+    np.testing.assert_allclose(fitting.end.q, end_q)
+    np.testing.assert_allclose(fitting.end.v, end_v)

@@ -1,0 +1,68 @@
+"""The search over sequences of cuts (``planning.sequence``) on a small made-up problem, where which cut
+time each fruit gets, and in which order, decides how many fruit are cut."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fruitninja.planning.motion import ArmState
+from fruitninja.planning.sequence import Candidate, Node, Tail, Transition, search
+from fruitninja.planning.types import FruitPrediction
+
+REST = ArmState.at_rest(np.zeros(7))
+
+
+def _fruit(fruit_id: int) -> FruitPrediction:
+    return FruitPrediction(fruit_id=fruit_id, reference_time_s=0.0, position_W=np.zeros(3),
+                           velocity_W=np.zeros(3))
+
+
+class CutState:
+    """Just what the search reads of a cut state."""
+
+    def __init__(self, time_s: float):
+        self.time_s = time_s
+        self.q, self.qdot = np.zeros(7), np.zeros(7)
+        self.speed_ratio = 1.5
+
+
+class Problem:
+    """Fruit 0 can be cut at 0.5 s (its best moment) or at 1.0 s; fruit 1 only at 1.3 s, and only right after
+    fruit 0's cut at 1.0 s (from the start, or after the cut at 0.5 s, the arm cannot get there)."""
+
+    def __init__(self):
+        self.fruits = [_fruit(0), _fruit(1)]
+        self.times = {0: [0.5, 1.0], 1: [1.3]}
+
+    def options(self, node: Node, fruit: FruitPrediction):
+        for time_s in self.times[fruit.fruit_id]:
+            if time_s > node.time_s:
+                yield Candidate(fruit=fruit, cut=CutState(time_s), confidence=None, chance=1.0,
+                                key=(fruit.fruit_id, time_s))
+
+    def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
+        origin = node.last.key if node.steps else None
+        reachable = candidate.fruit_id == 0 or origin == (0, 1.0)
+        return [Transition(kind="direct", start_s=node.time_s, segments=(), stop_segments=0,
+                           swing_start_s=node.time_s, conflicts=frozenset())] if reachable else []
+
+    def tail(self, node: Node) -> Tail | None:
+        return Tail(start_s=node.time_s, segments=(), conflicts=frozenset())
+
+    def note(self, fruit_id: int, category: str, text: str) -> None:
+        pass
+
+    def describe(self, object_ids: list[int]) -> str:
+        return ", ".join(f"fruit {i}" for i in object_ids)
+
+
+def test_with_several_fruit_a_later_moment_of_one_fruit_is_weighed_for_the_others():
+    """The first reachable cut of fruit 0 (0.5 s) leaves fruit 1 out of reach; the search also tries fruit
+    0 at another moment of its flight (1.0 s), after which fruit 1 can be cut, and prefers that sequence."""
+    problem = Problem()
+    root = Node(steps=(), cut=frozenset(), state=REST, time_s=0.0, value=0.0)
+    found = search(problem, root, problem.fruits)
+    assert [(s.candidate.fruit_id, s.candidate.time_s) for s in found.best.steps] == [(0, 1.0), (1, 1.3)]
+    # One fruit alone gets its first reachable moment, as before.
+    alone = search(problem, root, problem.fruits[:1])
+    assert [(s.candidate.fruit_id, s.candidate.time_s) for s in alone.best.steps] == [(0, 0.5)]
