@@ -34,17 +34,17 @@ from tests.conftest import oracle_scenario
 
 @pytest.fixture(scope="module")
 def three_fruit():
-    scenario = oracle_scenario("seed: 4, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
+    scenario = oracle_scenario("seed: 0, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
                                " sim: {duration_s: 5.0}")
     result = run(scenario)
-    return scenario, result, result.to_json(command="fruitninja play --seed 4")
+    return scenario, result, result.to_json(command="fruitninja play --seed 0")
 
 
 def test_episode_json_says_what_ran_and_how_to_rerun_it(three_fruit):
     scenario, _, document = three_fruit
     head = document["fruitninja"]
     assert head["version"] == fruitninja.__version__
-    assert head["command"] == "fruitninja play --seed 4"
+    assert head["command"] == "fruitninja play --seed 0"
     assert head["scenario_hash"] == scenario_hash(scenario) and len(head["scenario_hash"]) == 12
     reloaded = load_scenario(text=json.dumps(document["scenario"]))
     assert scenario_hash(reloaded) == head["scenario_hash"], "the recorded scenario reruns the episode"
