@@ -220,6 +220,10 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
             chosen_time_s = candidate.time_s
             if "swing" not in found and "paired" not in found:
                 alternative_tries = ALTERNATIVE_TRIES  # nothing reachable: no alternative to it either
+        if "swing" in found and (not alternatives or "alternative" in found or alternative_tries >= ALTERNATIVE_TRIES):
+            # Nothing more to find (a paired option comes before the swing at its time): stop before the next
+            # option is made, each costs a cut-state solve.
+            break
     return list(found.values())
 
 
