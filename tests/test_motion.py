@@ -218,8 +218,8 @@ def test_torque_failure_catches_a_short_overload_inside_a_segment(ninja, wave_pl
 
 def test_the_quickest_segment_with_a_planning_model_is_the_quickest_whose_torques_fit(ninja):
     """Without a model the quickest segment only keeps the kinematic limits; with one (the planners' limits)
-    it is the quickest that also keeps the torque limits, and it is marked so the swing's final torque check
-    need not sample it again. A fast swing of the shoulder and elbow from home shows the difference."""
+    it is the quickest that also keeps the torque limits. A fast swing of the shoulder and elbow from home
+    shows the difference."""
     from dataclasses import replace
 
     from fruitninja.planning.motion import shortest_segment
@@ -234,8 +234,8 @@ def test_the_quickest_segment_with_a_planning_model_is_the_quickest_whose_torque
     quickest = shortest_segment(start, end_q, end_v, kinematic, start_acceleration="natural")
     fitting = shortest_segment(start, end_q, end_v, tight, start_acceleration="natural")
     assert quickest is not None and fitting is not None
-    assert not quickest.torques_fit and not tight.segment_torques_ok(ninja, quickest)
-    assert fitting.torques_fit and fitting.duration > quickest.duration
+    assert not tight.segment_torques_ok(ninja, quickest)
+    assert fitting.duration > quickest.duration
     _, q, v, a = fitting.sample(max(8, int(np.ceil(fitting.duration * 60.0))))
     assert tight.torques_ok(ninja, q, v, a)
     np.testing.assert_allclose(fitting.end.q, end_q)

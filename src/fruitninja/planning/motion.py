@@ -8,7 +8,7 @@ rest), made a Drake ``PiecewisePolynomial``. Joint angles in rad, times in s.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.polynomial import Polynomial
@@ -36,6 +36,9 @@ SAMPLES_PER_SEGMENT = 24
 """Points per segment at which the kinematic limits are checked (plus both ends)."""
 
 TORQUE_SAMPLES_PER_SECOND = 60.0
+QUICK_TORQUE_INTERVALS = 8
+"""Choosing the quickest segment whose torques fit, each duration is checked at this many intervals (the
+dense check at ``TORQUE_SAMPLES_PER_SECOND`` is for the swing a plan runs)."""
 """Density (per s of motion, at least 8 per segment) of the inverse-dynamics torque check."""
 
 DURATION_GRID_S = np.concatenate([np.arange(0.08, 0.6, 0.02), np.arange(0.6, 1.6, 0.05), np.arange(1.6, 3.01, 0.2)])
@@ -67,14 +70,12 @@ class ArmState:
 
 @dataclass(frozen=True)
 class Segment:
-    """A quintic from ``start`` to ``end`` over ``duration`` s; ``coefficients`` (6, joints), lowest first.
-    ``torques_fit``: already found to keep the torque limits (``MotionLimits.segment_torques_ok``)."""
+    """A quintic from ``start`` to ``end`` over ``duration`` s; ``coefficients`` (6, joints), lowest first."""
 
     start: ArmState
     end: ArmState
     duration: float
     coefficients: np.ndarray
-    torques_fit: bool = field(default=False, compare=False)
 
     @staticmethod
     def between(start: ArmState, end: ArmState, duration: float) -> Segment:
@@ -183,23 +184,24 @@ class MotionLimits:
         return all(np.all(np.abs(ninja.inverse_dynamics(qi, vi, ai)) <= self.tau_limit)
                    for qi, vi, ai in zip(q, v, a, strict=True))
 
-    def segment_torques_ok(self, ninja: NinjaModel, segment: Segment) -> bool:
-        """True when ``segment``'s planned torques stay within ``tau_limit``, sampled
-        ``TORQUE_SAMPLES_PER_SECOND`` times a second (at least 8 intervals). A hold needs no check here."""
-        if segment.torques_fit or not np.any(segment.coefficients[1:]):
+    def segment_torques_ok(self, ninja: NinjaModel, segment: Segment, intervals: int | None = None) -> bool:
+        """True when ``segment``'s planned torques stay within ``tau_limit``, sampled at ``intervals`` + 1
+        points (default ``TORQUE_SAMPLES_PER_SECOND`` a second, at least 8 intervals). A hold needs no check."""
+        if not np.any(segment.coefficients[1:]):
             return True
-        _, q, v, a = segment.sample(max(8, int(np.ceil(segment.duration * TORQUE_SAMPLES_PER_SECOND))))
+        if intervals is None:
+            intervals = max(8, int(np.ceil(segment.duration * TORQUE_SAMPLES_PER_SECOND)))
+        _, q, v, a = segment.sample(intervals)
         return self.torques_ok(ninja, q, v, a)
 
     def first_fitting(self, ok: np.ndarray, make) -> Segment | None:
-        """The first ``make(i)`` among the indices where ``ok`` holds that keeps the torque limits too (only
-        the first is taken when there is no planning model to check with); None when none does."""
+        """The first ``make(i)`` among the indices where ``ok`` holds whose torques fit at
+        ``QUICK_TORQUE_INTERVALS`` + 1 points (only the first is taken when there is no planning model to
+        check with); None when none does. The swing a plan runs is checked densely after the search."""
         for i in np.flatnonzero(ok):
             segment = make(int(i))
-            if self.ninja is None:
+            if self.ninja is None or self.segment_torques_ok(self.ninja, segment, QUICK_TORQUE_INTERVALS):
                 return segment
-            if self.segment_torques_ok(self.ninja, segment):
-                return replace(segment, torques_fit=True)
         return None
 
 
