@@ -16,13 +16,12 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from fruitninja.planning.ninja import NinjaModel
 
-ACCELERATION_LIMITS = np.array([24.0, 24.0, 30.0, 33.0, 39.0, 48.0, 48.0])
-"""Joint accelerations our swings may use (rad/s²); torques are then checked against the iiwa 7 limits
-(and the quickest segments are the quickest that keep them). These are 1.5 times the limits of earlier
-versions, which made every swing in a wave slower than the torques need (waves of 3 and 5 fruit, oracle,
-seeds 0–9, ik: 20/30 and 25/50 sliced before, 21/30 and 28/50 with these). Twice the old limits sliced a
-little more still (22/30, 30/50) but left too little torque to bend a swing under way onto a moved
-prediction."""
+ACCELERATION_LIMITS = np.array([16.0, 16.0, 20.0, 22.0, 26.0, 32.0, 32.0])
+"""Joint accelerations our swings may use (rad/s²); torques are then checked against the iiwa 7 limits (and
+the quickest segments are the quickest that keep them). Half as much again sliced a few more fruit in waves
+with the oracle (seeds 0–9, ik: wave-3 20 → 21 of 30, wave-5 25 → 28 of 50) but fewer single fruit from the
+camera (100 trials: ik 93%, kto 96%): quicker swings let the commitment wait closer to the last moment, and a
+prediction that then moves leaves too little time."""
 
 
 POSITION_MARGIN_RAD = 0.03
