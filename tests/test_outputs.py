@@ -34,17 +34,17 @@ from tests.conftest import oracle_scenario
 
 @pytest.fixture(scope="module")
 def three_fruit():
-    scenario = oracle_scenario("seed: 0, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
+    scenario = oracle_scenario("seed: 4, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
                                " sim: {duration_s: 5.0}")
     result = run(scenario)
-    return scenario, result, result.to_json(command="fruitninja play --seed 0")
+    return scenario, result, result.to_json(command="fruitninja play --seed 4")
 
 
 def test_episode_json_says_what_ran_and_how_to_rerun_it(three_fruit):
     scenario, _, document = three_fruit
     head = document["fruitninja"]
     assert head["version"] == fruitninja.__version__
-    assert head["command"] == "fruitninja play --seed 0"
+    assert head["command"] == "fruitninja play --seed 4"
     assert head["scenario_hash"] == scenario_hash(scenario) and len(head["scenario_hash"]) == 12
     reloaded = load_scenario(text=json.dumps(document["scenario"]))
     assert scenario_hash(reloaded) == head["scenario_hash"], "the recorded scenario reruns the episode"
@@ -79,8 +79,10 @@ def test_every_fruit_not_sliced_says_why(three_fruit):
 def test_plans_name_their_target_and_the_swings_that_ran(three_fruit):
     _, result, document = three_fruit
     ran = [p for p in document["plans"] if p["executed"]]
-    # A swing runs when its plan succeeded; a stop (the arm brought to rest when no cut is left) runs too.
-    assert ran and all(p["success"] or p["purpose"] == "stop" for p in ran), "only successful plans and stops run"
+    # A swing runs when its plan succeeded; a plan that cuts nothing may still move the arm: a stop (brought
+    # to rest when no cut is left) or a dodge (out of the way of what is still in flight).
+    assert ran and all(p["success"] or p["purpose"] in ("stop", "dodge") for p in ran), (
+        "only successful plans, stops and dodges run")
     assert len(ran) == len(result.swings)
     for plan in document["plans"]:
         assert plan["target"] == f"fruit {plan['fruit_id']}", plan
