@@ -84,6 +84,39 @@ def ballistic(start_W, velocity_W, t):
     return np.asarray(start_W) + np.asarray(velocity_W) * t + 0.5 * GRAVITY_W * t**2
 
 
+def _fast_throw(ninja, monkeypatch) -> tuple:
+    """A fruit thrown at 25 m/s from 2 m away along the edge normal: the contact event and how many steps
+    ran the monitor's distance test, of how many."""
+    rig = StillBladeRig(ninja, "cutting: {spin_radps: 0.0}")
+    tests = []
+    measure = rig.monitor._blade_box_distance
+    monkeypatch.setattr(rig.monitor, "_blade_box_distance", lambda *args: tests.append(1) or measure(*args))
+    velocity = -25.0 * rig.edge_W
+    flight_s = 2.0 / 25.0
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01) - velocity * flight_s - 0.5 * GRAVITY_W * flight_s**2
+    set_fruit_state(rig.dojo.plant, rig.context, rig.fruit, start, velocity)
+    rig.simulator.Initialize()
+    assert rig.monitor.advance_to_contact(rig.simulator, 0.2)
+    event = rig.monitor.apply_pending(rig.simulator)
+    steps = round(rig.simulator.get_context().get_time() / rig.scenario.sim.time_step_s)
+    return event, len(tests), steps
+
+
+def test_monitor_skips_its_test_while_nothing_can_reach_the_blade_and_still_meets_a_fast_fruit(ninja, monkeypatch):
+    """Far from the blade the monitor skips its per-step test for as long as no object could close the gap
+    (at the arm's fastest plus the object's own speed); a fruit thrown fast from 2 m away is met exactly as
+    by a monitor that tests every step."""
+    import fruitninja.cutting
+
+    event, tests, steps = _fast_throw(ninja, monkeypatch)
+    assert steps >= 75 and tests < steps / 2, "most steps skip the test"
+    monkeypatch.setattr(fruitninja.cutting, "QUIET_HORIZON_MAX_S", 0.0)
+    every_step, tests_every_step, _ = _fast_throw(ninja, monkeypatch)
+    assert tests_every_step > steps
+    assert event.outcome == every_step.outcome == "sliced"
+    assert event.time_s == every_step.time_s and np.array_equal(event.point_W, every_step.point_W)
+
+
 def test_slow_edge_first_touch_is_a_bump_judged_where_the_blade_meets_the_fruit(ninja):
     rig = StillBladeRig(ninja)
     start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01)

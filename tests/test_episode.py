@@ -33,7 +33,22 @@ def test_fixed_seed_episode_slices_its_fruit(solver, tmp_path):
     assert EPISODE_KEYS <= document.keys()
     assert FRUIT_KEYS <= document["fruits"][0].keys() and PLAN_KEYS <= document["plans"][0].keys()
     assert document["fruits"][0]["sliced"] is True and document["scenario"]["planner"]["solver"] == solver
-    assert document["sim_time_s"] == pytest.approx(4.0)
+    # Nothing could change once the pieces fell out of reach and the arm came to rest: the episode stopped.
+    assert document["settled"] is True and fruit.cut_time_s < document["sim_time_s"] < 4.0
+
+
+def test_an_episode_that_stops_when_settled_reports_what_the_whole_duration_does():
+    """``sim.stop_when_settled`` ends the episode once every object is out of the arm's reach for good and the
+    arm rests: the objects' outcomes, contacts, plans and the limit check are those of the full duration."""
+    whole = run(oracle_scenario("seed: 3, planner: {solver: ik}, sim: {stop_when_settled: false}"))
+    settled = run(oracle_scenario("seed: 3, planner: {solver: ik}"))
+    assert not whole.settled and whole.sim_time_s == pytest.approx(4.0)
+    assert settled.settled and settled.sim_time_s < 3.0
+    assert [f.summary() for f in settled.fruits] == [f.summary() for f in whole.fruits]
+    summaries = [{k: v for k, v in p.summary().items() if k != "solve_time_s"} for p in settled.plans]
+    assert summaries == [{k: v for k, v in p.summary().items() if k != "solve_time_s"} for p in whole.plans]
+    assert settled.limit_violations == whole.limit_violations and settled.within_limits
+    assert settled.limit_samples < whole.limit_samples
 
 
 def test_replay_html_is_written_and_holds_the_scene(tmp_path):

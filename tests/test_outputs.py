@@ -127,7 +127,7 @@ def test_limit_violations_have_units_and_durations(three_fruit):
     scenario, result, document = three_fruit
     limits = document["motion"]["joint_limits"]
     assert limits["sample_period_s"] == scenario.sim.time_step_s
-    assert limits["samples_checked"] == round(scenario.sim.duration_s / scenario.sim.time_step_s) + 1
+    assert limits["samples_checked"] == round(document["sim_time_s"] / scenario.sim.time_step_s) + 1
     for kind, count in result.limit_violations.items():
         assert limits["outside"][kind] == {"samples": count, "duration_s": round(count * scenario.sim.time_step_s, 6)}
     assert limits["kept"] == result.within_limits

@@ -164,7 +164,7 @@ def format_report(result) -> str:
     scenario = result.scenario
     source = "the fruit's true flights (--oracle)" if scenario.perception.oracle else "the camera"
     header = (f"episode: seed {scenario.seed}, planner {scenario.planner.solver}, planning from {source}, "
-              f"{scenario.sim.duration_s:g} s simulated")
+              f"{scenario.sim.duration_s:g} s simulated" + (" at most" if scenario.sim.stop_when_settled else ""))
     limits = result.joint_limits()
     period_ms = 1000 * limits["sample_period_s"]
     clipped = limits["torque_clipped"]["samples"]
@@ -180,7 +180,9 @@ def format_report(result) -> str:
     motion = (f"arm: the blade peaked at {result.peak_blade_speed_mps:.2f} m/s (its fastest point), the katana "
               f"frame origin at the hilt at {result.peak_katana_speed_mps:.2f} m/s; {limit_text}")
     speed = result.sim_time_s / result.wall_time_s if result.wall_time_s > 0 else float("inf")
-    timing = (f"simulated {result.sim_time_s:.2f} s in {result.wall_time_s:.2f} s of wall time "
+    ended = (" (then it stopped: every object out of the arm's reach, the arm at rest)"
+             if result.settled else "")
+    timing = (f"simulated {result.sim_time_s:.2f} s{ended} in {result.wall_time_s:.2f} s of wall time "
               f"({speed:.1f}× real time)")
     return "\n".join([header, format_table(result), motion, timing])
 

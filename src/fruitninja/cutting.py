@@ -72,6 +72,14 @@ cut off (and too light a body for the contact model's stiffness)."""
 CONTACT_SLACK_M = 1e-4
 """Pairs this much farther than the blade closes in a step are judged too (m): the step's own accelerations."""
 
+QUIET_HORIZON_MAX_S = 0.05
+"""The monitor skips its per-step test for at most this long (s) after a test that found every object far from
+the blade (see ``CutMonitor._quiet_for``)."""
+
+KNOCK_SPEED_FACTOR = 2.0
+"""An object knocked by an arm link leaves it at most this many times the link's speed faster than it came
+(an elastic bounce off a body much heavier than itself)."""
+
 
 # --- the energy model ----------------------------------------------------------------------------------
 def section_cut_energy_j(spec: ObjectSpec, cutting: CuttingConfig, section: Section) -> float:
@@ -213,6 +221,7 @@ class _View:
     # Where each target's and each shielded piece's body origin sits in the plant's position vector (a free
     # body: quaternion, then xyz), and their bounding radii, for a cheap test before exact queries.
     target_origins: np.ndarray
+    target_velocity_indices: np.ndarray
     target_radii: np.ndarray
     shielded_origins: np.ndarray
 
@@ -255,6 +264,10 @@ class CutMonitor:
     display: CutDisplay | None = None
     pending: _Contact | _Release | None = None
     _view_cache: _View | None = field(default=None, repr=False)
+    # (from, until) in sim time: no object can come near the blade before ``until`` (set by a test at
+    # ``from``), and the advance that set it (a new advance may follow launches or a reset Context).
+    _quiet: tuple[float, float, int] | None = field(default=None, repr=False)
+    _advances: int = field(default=0, repr=False)
 
     def __post_init__(self):
         self._plant = self.dojo.plant
@@ -263,6 +276,9 @@ class CutMonitor:
         blade = self.ninja.blade
         self._blade_centre_K = np.array([0.0, 0.5 * (blade.y_min + blade.y_max), 0.0])
         self._blade_half_size = 0.5 * np.array([blade.width, blade.y_max - blade.y_min, blade.thickness])
+        # No point of the blade, nor of any arm link (their lever arms are shorter), moves faster than this
+        # (m/s) while the controller keeps the joints under their speed limits.
+        self._arm_speed_bound = self.ninja.blade_speed_bound(self.ninja.v_max)
 
     def install(self, simulator: Simulator) -> None:
         """Make this the simulator's monitor."""
@@ -276,6 +292,7 @@ class CutMonitor:
     def advance_to_contact(self, simulator: Simulator, t_end: float) -> bool:
         """Advance towards ``t_end`` (s); stop early, and return True, when a contact (or a piece clear of the
         blade) waits to be applied with ``apply_pending``. The context then holds the state just before it."""
+        self._advances += 1  # objects may have been launched, moved or the Context reset since the last call
         if self.pending is None:
             simulator.AdvanceTo(t_end)
         return self.pending is not None
@@ -284,6 +301,7 @@ class CutMonitor:
         """Record the waiting contact in the Context (applying a slice) or let a clear piece collide again;
         returns the contact's event (None for a piece let go)."""
         pending, self.pending = self.pending, None
+        self._quiet = None
         root_context = simulator.get_mutable_context()
         if isinstance(pending, _Release):
             self._release(root_context, pending.piece)
@@ -334,6 +352,7 @@ class CutMonitor:
         self._view_cache = _View(events, pieces, by_geometry, targets, shielded, last,
                                  {e.fruit_id for e in events if e.outcome == "sliced"},
                                  _origin_indices([t.body for t in targets]),
+                                 _translational_velocity_indices([t.body for t in targets]),
                                  np.array([t.shape.bounding_radius_m for t in targets]),
                                  _origin_indices(slot_bodies))
         return self._view_cache
@@ -366,7 +385,21 @@ class CutMonitor:
         p_K = (np.atleast_2d(p_W) - X_WK.translation()) @ X_WK.rotation().matrix() - self._blade_centre_K
         return np.linalg.norm(np.maximum(np.abs(p_K) - self._blade_half_size, 0.0), axis=1)
 
+    def _quiet_for(self, plant_context: Context, view: _View, gaps_m: np.ndarray) -> float:
+        """How long (s, at most ``QUIET_HORIZON_MAX_S``) no target can come within the test's look-ahead of
+        the blade, given each target's gap ``gaps_m`` (m) beyond it now: the gap over a bound on how fast it
+        can close (the blade's fastest point, the target's speed and what gravity adds, and a knock by an
+        arm link, which moves no faster than the blade's fastest point)."""
+        velocities = self._plant.GetVelocities(plant_context)
+        speeds = np.linalg.norm(velocities[view.target_velocity_indices], axis=1)
+        closing = (1.0 + KNOCK_SPEED_FACTOR) * self._arm_speed_bound + speeds + 9.81 * QUIET_HORIZON_MAX_S
+        return float(min(QUIET_HORIZON_MAX_S, np.min(gaps_m / closing)))
+
     def _monitor(self, root_context: Context) -> EventStatus:
+        now = root_context.get_time()
+        quiet = self._quiet
+        if QUIET_HORIZON_MAX_S > 0 and quiet is not None and quiet[2] == self._advances and quiet[0] <= now < quiet[1]:
+            return EventStatus.DidNothing()
         view = self._view(root_context)
         plant_context = self._plant.GetMyContextFromRoot(root_context)
         X_WK = self._plant.EvalBodyPoseInWorld(plant_context, self.dojo.katana_body)
@@ -381,11 +414,16 @@ class CutMonitor:
                     self.pending = _Release(piece)
                     return EventStatus.ReachedTermination(None, f"piece {piece.fruit_id}.{piece.piece_id} clear")
         if not view.targets:
+            if not view.shielded:  # nothing to touch until a launch (a new advance) or a piece is released
+                self._quiet = (now, math.inf, self._advances)
             return EventStatus.DidNothing()
         # A blade point moves at most ~10 m/s relative to a fruit: look that far ahead over two steps.
         lookahead = max(0.02, 20.0 * self.time_step_s)
         distances = self._blade_box_distance(X_WK, positions[view.target_origins])
-        if not np.any(distances <= view.target_radii + lookahead):
+        gaps = distances - view.target_radii - lookahead
+        if not np.any(gaps <= 0.0):
+            if not view.shielded:
+                self._quiet = (now, now + self._quiet_for(plant_context, view, gaps), self._advances)
             return EventStatus.DidNothing()
         query = self._plant.get_geometry_query_input_port().Eval(plant_context)
         blade = self.dojo.blade_geometry
@@ -651,6 +689,13 @@ class CutMonitor:
 def _origin_indices(bodies: list) -> np.ndarray:
     """Indices (N, 3) of the free bodies' origins (x, y, z) in the plant's position vector."""
     return np.array([[body.floating_positions_start() + 4 + axis for axis in range(3)] for body in bodies],
+                    dtype=int).reshape(-1, 3)
+
+
+def _translational_velocity_indices(bodies: list) -> np.ndarray:
+    """Indices (N, 3) of the free bodies' translational velocities in the plant's velocity vector (a free
+    body: angular, then translational velocity)."""
+    return np.array([[body.floating_velocities_start_in_v() + 3 + axis for axis in range(3)] for body in bodies],
                     dtype=int).reshape(-1, 3)
 
 

@@ -23,7 +23,7 @@ import numpy as np
 from pydrake.geometry import GeometryId, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role, SceneGraph
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, OutputPort
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.primitives import Demultiplexer, LogVectorOutput
 
 from fruitninja.cutting import CutMonitor, add_cut_log, cut_requirements
 from fruitninja.files import atomic_write_text
@@ -53,6 +53,16 @@ FOLLOW_THROUGH_RESERVE_S = 0.3
 
 PLAN_ATTRIBUTION_RADIUS_M = 0.25
 """A plan is for the launched fruit within this distance (m) of where the planner saw it; else a phantom."""
+
+SETTLE_CHECK_PERIOD_S = 0.05
+"""How often (s of sim time) an episode that may stop when settled checks whether it has (``Episode.settled``)."""
+
+SETTLED_REACH_MARGIN_M = 0.3
+"""An object counts as out of the arm's reach when it is this far (m, beyond its radius) outside the sphere
+every point of the arm and katana stays in: room for a camera's prediction error, so no planner aims there."""
+
+SETTLED_SPEED_RADPS = 0.01
+"""The arm counts as at rest when no joint moves faster than this (rad/s)."""
 
 VELOCITY_TOLERANCE = 1.02
 """Executed joint speeds up to this fraction of the limit count as within it (tracking ripple)."""
@@ -180,6 +190,9 @@ class EpisodeResult:
     # Sizes of the groups of fruit sliced by one swing (see ``_combo_sizes``), one entry per swing that cut.
     swing_slices: list[int] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    # True when the episode ended before ``sim.duration_s`` because nothing could change its outcome any more
+    # (``sim.stop_when_settled``; see ``Episode.settled``).
+    settled: bool = False
 
     def score(self) -> dict:
         """The episode's summary, as the game scores it: fruit launched, sliced, bumped, missed; bombs
@@ -281,6 +294,7 @@ class EpisodeResult:
                 "joint_limits": self.joint_limits(),
             },
             "sim_time_s": self.sim_time_s,
+            "settled": self.settled,
             "wall_time_s": self.wall_time_s,
             "real_time_factor": self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else None,
             **self.extra,
@@ -437,7 +451,10 @@ def planner_command(scenario: Scenario) -> ArmCommand:
         if builder.HasSubsystemNamed("cut_log"):
             builder.Connect(builder.GetSubsystemByName("cut_log").get_output_port(),
                             planner.GetInputPort("cut_events"))
-        return planner.GetOutputPort("desired_state"), planner.GetOutputPort("desired_acceleration"), planner
+        nq = ninja.num_joints
+        split = builder.AddNamedSystem("desired_reference", Demultiplexer([2 * nq, nq]))
+        builder.Connect(planner.GetOutputPort("desired_reference"), split.get_input_port())
+        return split.get_output_port(0), split.get_output_port(1), planner
 
     return add
 
@@ -469,14 +486,20 @@ class Episode:
     predictions: OutputPort | None = None
     _pending_launches: list[Launch] = field(default_factory=list)
     _initialized: bool = False
+    # The sim time (s) at which ``advance_to(..., stop_when_settled=True)`` found the episode settled.
+    settled_at_s: float | None = None
 
     @property
     def time_s(self) -> float:
         """The simulator's sim time (s)."""
         return self.simulator.get_context().get_time()
 
-    def advance_to(self, t: float) -> None:
-        """Simulate to sim time ``t`` (s): launches at their times (on the step grid), cuts as they happen."""
+    def advance_to(self, t: float, stop_when_settled: bool = False) -> None:
+        """Simulate to sim time ``t`` (s): launches at their times (on the step grid), cuts as they happen.
+
+        With ``stop_when_settled``, stop sooner, at the first check (every ``SETTLE_CHECK_PERIOD_S``) that
+        finds the episode ``settled`` (then ``settled_at_s`` is that time).
+        """
         started = time.perf_counter()
         if not self._initialized:
             self._pending_launches = sorted(self.launches, key=lambda item: (item.launch_time_s, item.fruit_id))
@@ -488,8 +511,48 @@ class Episode:
         while self._pending_launches and self._pending_launches[0].launch_time_s <= t:
             self.monitor.advance(self.simulator, self._pending_launches[0].launch_time_s)
             self._launch_due(self.time_s)
-        self.monitor.advance(self.simulator, t)
+        if stop_when_settled and self.settled_at_s is None:
+            dt = self.scenario.sim.time_step_s
+            while self.time_s < t - 0.5 * dt:
+                # On the step grid: stopping between steps leaves the discrete state as a straight run would.
+                check_s = min(t, round((self.time_s + SETTLE_CHECK_PERIOD_S) / dt) * dt)
+                self.monitor.advance(self.simulator, check_s)
+                if self.settled():
+                    self.settled_at_s = self.time_s
+                    break
+        else:
+            self.monitor.advance(self.simulator, t)
         self.wall_time_s += time.perf_counter() - started
+
+    def settled(self) -> bool:
+        """True when nothing can change the episode's outcome any more: every object has been launched and is
+        out of the arm's reach for good (below the sphere the arm and katana stay in, or outside it
+        horizontally and moving away: it flies ballistically and nothing pushes it back), the planner has no
+        swing running or waiting, and the arm is at rest. Episodes whose arm another command drives (not a
+        planner) never settle."""
+        if self._pending_launches or self.planner is None:
+            return False
+        root_context = self.simulator.get_context()
+        now = root_context.get_time()
+        schedule = self.planner.schedule(self.planner.GetMyContextFromRoot(root_context))
+        if any(not (swing.end_time_s <= now) for swing in schedule.swings if swing.trajectory is not None):
+            return False
+        plant = self.dojo.plant
+        plant_context = plant.GetMyContextFromRoot(root_context)
+        if np.any(np.abs(plant.GetVelocities(plant_context, self.dojo.arm)) > SETTLED_SPEED_RADPS):
+            return False
+        centre, reach = self.ninja.reach_centre_W, self.ninja.reach_radius_m + SETTLED_REACH_MARGIN_M
+        bodies = [(fruit.body, fruit.radius_m) for fruit in self.dojo.fruits]
+        bodies += [(slot, self.dojo.max_radius_m) for slot in self.dojo.piece_slots]
+        for body, radius in bodies:
+            offset = plant.EvalBodyPoseInWorld(plant_context, body).translation() - centre
+            velocity = plant.EvalBodySpatialVelocityInWorld(plant_context, body).translational()
+            below = offset[2] < -(reach + radius) and velocity[2] <= 0.0
+            away = (np.hypot(offset[0], offset[1]) > reach + radius
+                    and offset[0] * velocity[0] + offset[1] * velocity[1] >= 0.0)
+            if not (below or away):
+                return False
+        return True
 
     def reset(self, seed: int) -> bool:
         """Start the episode over at sim time 0 with the scenario's seed set to ``seed``, reusing the diagram.
@@ -528,6 +591,7 @@ class Episode:
         self.wall_time_s = 0.0
         self._pending_launches = []
         self._initialized = False
+        self.settled_at_s = None
         return True
 
     def _launch_due(self, now: float) -> None:
@@ -586,7 +650,8 @@ class Episode:
             katana_speed_trace=katana_trace, blade_speed_trace=blade_trace,
             limit_violations=limit_violations(ninja, states, torques), limit_samples=len(states),
             torque_saturated_samples=saturated,
-            limit_sample_period_s=self.scenario.sim.time_step_s, extra=extra)
+            limit_sample_period_s=self.scenario.sim.time_step_s, extra=extra,
+            settled=self.settled_at_s is not None and self.settled_at_s <= now)
         latest_cut_s = self.scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S
         for obj in (*result.fruits, *result.bombs):
             obj.reason = _reason(obj, result, latest_cut_s)
@@ -706,7 +771,7 @@ def check_resources(scenario: Scenario) -> None:
 def run(scenario: Scenario) -> EpisodeResult:
     """Simulate one episode of ``scenario`` and return its results (nothing is written to disk)."""
     episode = build_episode(scenario)
-    episode.advance_to(scenario.sim.duration_s)
+    episode.advance_to(scenario.sim.duration_s, stop_when_settled=scenario.sim.stop_when_settled)
     result = episode.result()
     result.replay_html = episode.replay_html(result)
     release_diagram(episode.diagram)  # nothing reads the diagram again: free it (see fruitninja.resources)

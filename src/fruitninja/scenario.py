@@ -199,6 +199,9 @@ class SimConfig:
 
     duration_s: float = setting(4.0, f"(0, {MAX_DURATION_S:g}]")
     time_step_s: float = setting(0.001, "[1e-4, 0.01]")
+    # End the episode before duration_s once nothing can change its outcome any more: every object launched
+    # and out of the arm's reach for good, the planner's swings over and the arm at rest.
+    stop_when_settled: bool = True
     # Use Drake's official iiwa 7 model (needs the network) instead of the project's own.
     official_arm_model: bool = False
     # The joint limits the arm is held to (planned within, clipped at, checked against): "iiwa7" (the real

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake import symbolic
 from pydrake.common import MemoryFile
 from pydrake.geometry import (
     CollisionFilterDeclaration,
@@ -38,14 +39,19 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.multibody.tree import RigidBody, RotationalInertia, SpatialInertia
 from pydrake.systems.controllers import InverseDynamics
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    DiscreteTimeIntegrator,
+    MatrixGain,
+    Multiplexer,
+    SymbolicVectorSystem,
+)
 
 from fruitninja.catalogue import ObjectSpec
 from fruitninja.models import ArmLimits, add_arm_and_katana, arm_limits, fruit_proximity_properties, object_sdf
 from fruitninja.pieces import ConvexPiece, MassProperties
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import GRAVITY_W
-from fruitninja.resources import CollectableLeafSystem
 from fruitninja.scenario import ControllerConfig, Scenario
 
 PARKED_W = np.array([0.0, 0.0, -100.0])
@@ -271,6 +277,52 @@ BRAKING_ACCELERATION_RADPS2 = np.array([8.0, 8.0, 10.0, 11.0, 13.0, 16.0, 16.0])
 braking at these accelerations (rad/s², half of what our planners use)."""
 
 
+class _NumpyMath:
+    """The operations the controller's laws use, on floats or numpy arrays (elementwise)."""
+
+    minimum, maximum, sqrt = staticmethod(np.minimum), staticmethod(np.maximum), staticmethod(np.sqrt)
+
+    @staticmethod
+    def select(condition, when_true, otherwise):
+        return when_true if condition else otherwise
+
+    @staticmethod
+    def divide_where(condition, numerator, denominator, otherwise: float):
+        """numerator / denominator where ``condition``, else ``otherwise`` (no division then)."""
+        return numerator / denominator if condition else otherwise
+
+
+class _SymbolicMath:
+    """The same operations on Drake symbolic expressions (one joint at a time): a law written with them runs
+    in C++ (``SymbolicVectorSystem``), with no Python call in the simulator's step."""
+
+    minimum, maximum, sqrt = staticmethod(symbolic.min), staticmethod(symbolic.max), staticmethod(symbolic.sqrt)
+
+    @staticmethod
+    def select(condition, when_true, otherwise):
+        return symbolic.if_then_else(condition, _SymbolicMath.expression(when_true),
+                                     _SymbolicMath.expression(otherwise))
+
+    @staticmethod
+    def expression(value):
+        return value if isinstance(value, symbolic.Expression) else symbolic.Expression(value)
+
+    @staticmethod
+    def divide_where(condition, numerator, denominator, otherwise: float):
+        return symbolic.if_then_else(condition, numerator / denominator, symbolic.Expression(otherwise))
+
+
+def _guard(q, v, acceleration, q_lower, q_upper, v_max, braking, math):
+    room_up = math.maximum(q_upper - POSITION_GUARD_MARGIN_RAD - q, 0.0)
+    room_down = math.maximum(q - q_lower - POSITION_GUARD_MARGIN_RAD, 0.0)
+    cap = VELOCITY_GUARD_FRACTION * v_max
+    cap_up = math.minimum(cap, math.sqrt(2.0 * braking * room_up))
+    cap_down = math.minimum(cap, math.sqrt(2.0 * braking * room_down))
+    upper = (cap_up - v) / VELOCITY_GUARD_TIME_S
+    lower = (-cap_down - v) / VELOCITY_GUARD_TIME_S
+    return math.minimum(math.maximum(acceleration, lower), upper)
+
+
 def guarded_acceleration(q: np.ndarray, v: np.ndarray, acceleration: np.ndarray, q_lower: np.ndarray,
                          q_upper: np.ndarray, v_max: np.ndarray) -> np.ndarray:
     """The commanded joint acceleration (rad/s²), limited so no joint exceeds its speed or position limit.
@@ -279,56 +331,27 @@ def guarded_acceleration(q: np.ndarray, v: np.ndarray, acceleration: np.ndarray,
     limit (``q_lower``/``q_upper``, rad) at the speed from which it can still stop inside it. The
     acceleration is clipped so the speed returns under its cap within ``VELOCITY_GUARD_TIME_S``: after a knock
     has driven a joint past its cap, the arm brakes as hard as its torques allow. Planned motions stay well
-    inside the caps, so the guard leaves them alone.
+    inside the caps, so the guard leaves them alone. (``GuardedAccelerationCommand`` runs this law.)
     """
-    room_up = np.maximum(q_upper - POSITION_GUARD_MARGIN_RAD - q, 0.0)
-    room_down = np.maximum(q - q_lower - POSITION_GUARD_MARGIN_RAD, 0.0)
-    cap = VELOCITY_GUARD_FRACTION * v_max
-    cap_up = np.minimum(cap, np.sqrt(2.0 * BRAKING_ACCELERATION_RADPS2 * room_up))
-    cap_down = np.minimum(cap, np.sqrt(2.0 * BRAKING_ACCELERATION_RADPS2 * room_down))
-    upper = (cap_up - v) / VELOCITY_GUARD_TIME_S
-    lower = (-cap_down - v) / VELOCITY_GUARD_TIME_S
-    return np.minimum(np.maximum(acceleration, lower), upper)
+    return _guard(np.asarray(q, float), np.asarray(v, float), np.asarray(acceleration, float), q_lower, q_upper,
+                  v_max, BRAKING_ACCELERATION_RADPS2, _NumpyMath)
 
 
-class GuardedAccelerationCommand(CollectableLeafSystem):
-    """The controller's law: a = a_d + kp·(q_d − q) + kd·(v_d − v) + ki·∫(q_d − q), then the speed guard.
-
-    Inputs ``estimated_state`` (q, v), ``desired_state`` (q_d, v_d), ``desired_acceleration`` a_d; output
-    ``commanded_acceleration`` (rad/s²), see ``guarded_acceleration``. The integral of the position error is
-    continuous state (only when some ki is non-zero).
-    """
-
-    def __init__(self, ninja: NinjaModel, config: ControllerConfig):
-        super().__init__()
-        n = ninja.num_joints
-        self._kp, self._kd, self._ki = (np.asarray(g, dtype=float) for g in (config.kp, config.kd, config.ki))
-        self._limits = (ninja.q_lower, ninja.q_upper, ninja.v_max)
-        self._estimated = self.DeclareVectorInputPort("estimated_state", 2 * n)
-        self._desired = self.DeclareVectorInputPort("desired_state", 2 * n)
-        self._desired_acceleration = self.DeclareVectorInputPort("desired_acceleration", n)
-        self._integral = bool(np.any(self._ki))
-        if self._integral:
-            self.DeclareContinuousState(n)
-        self.DeclareVectorOutputPort("commanded_acceleration", n, self._calc)
-        self._n = n
-
-    def _errors(self, context: Context) -> tuple[np.ndarray, ...]:
-        x = self._estimated.Eval(context)
-        x_d = self._desired.Eval(context)
-        n = self._n
-        return x[:n], x[n:], x_d[:n] - x[:n], x_d[n:] - x[n:]
-
-    def _calc(self, context: Context, output) -> None:
-        q, v, position_error, velocity_error = self._errors(context)
-        acceleration = self._desired_acceleration.Eval(context) + self._kp * position_error + self._kd * velocity_error
-        if self._integral:
-            acceleration = acceleration + self._ki * context.get_continuous_state_vector().CopyToVector()
-        output.SetFromVector(guarded_acceleration(q, v, acceleration, *self._limits))
-
-    def DoCalcTimeDerivatives(self, context: Context, derivatives) -> None:
-        if self._integral:
-            derivatives.get_mutable_vector().SetFromVector(self._errors(context)[2])
+def _direction_keeping(requested, bias, tau_max, math) -> list:
+    drive = [r - b for r, b in zip(requested, bias, strict=True)]
+    factors = []  # the largest factor of the drive each joint's limit allows
+    for b, d, limit in zip(bias, drive, tau_max, strict=True):
+        total = b + d
+        # Beyond a limit with the drive pushing out of it: scale the drive to the limit (to 0 when the bias
+        # alone is beyond it); a drive pulling back in, or none, sets no factor (the final clip acts).
+        over = math.divide_where(d > 0.0, math.maximum(limit - b, 0.0), d, 0.0)
+        under = math.divide_where(d < 0.0, math.maximum(limit + b, 0.0), -d, 0.0)
+        factors.append(math.select(total > limit, over, math.select(total < -limit, under, 1.0)))
+    scale = 1.0
+    for factor in factors:
+        scale = math.minimum(scale, factor)
+    return [math.minimum(math.maximum(b + scale * d, -limit), limit)
+            for b, d, limit in zip(bias, drive, tau_max, strict=True)]
 
 
 def direction_keeping_torques(requested: np.ndarray, bias: np.ndarray, tau_max: np.ndarray) -> np.ndarray:
@@ -338,36 +361,81 @@ def direction_keeping_torques(requested: np.ndarray, bias: np.ndarray, tau_max: 
     at a = 0 (gravity, Coriolis). Clipping each joint on its own would turn M⁻¹(τ − b) away from a, and
     braking hard after a knock then speeds other joints up; instead the share M·a is scaled down by the
     largest factor s ≤ 1 that fits every limit, so the arm gets s·a. When even b alone does not fit, the
-    result is clipped.
+    result is clipped. (``DirectionKeepingTorqueLimit`` runs this law.)
     """
-    drive = requested - bias
-    scale = 1.0
-    for tau, b, limit in zip(drive, bias, tau_max, strict=True):
-        if b + tau > limit:
-            scale = min(scale, max(limit - b, 0.0) / tau)
-        elif b + tau < -limit:
-            scale = min(scale, max(limit + b, 0.0) / -tau)
-    return np.clip(bias + scale * drive, -tau_max, tau_max)
+    requested, bias, tau_max = (np.asarray(x, dtype=float) for x in (requested, bias, tau_max))
+    if not (len(requested) == len(bias) == len(tau_max)):
+        raise ValueError(f"one torque limit per joint: {len(tau_max)} limits for {len(requested)} joints")
+    return np.array(_direction_keeping(requested, bias, tau_max, _NumpyMath), dtype=float)
 
 
-class DirectionKeepingTorqueLimit(CollectableLeafSystem):
+class GuardedAccelerationCommand(Diagram):
+    """The controller's law: a = a_d + kp·(q_d − q) + kd·(v_d − v) + ki·∫(q_d − q), then the speed guard.
+
+    Inputs ``estimated_state`` (q, v), ``desired_state`` (q_d, v_d), ``desired_acceleration`` a_d; output
+    ``commanded_acceleration`` (rad/s²), see ``guarded_acceleration``. The integral of the position error is
+    discrete state, summed every ``time_step_s`` (only when some ki is non-zero). Built from Drake's C++
+    systems (a ``Multiplexer`` into a ``SymbolicVectorSystem``): it runs at every simulator step, where a
+    Python system would cost more than the physics. (A ``SymbolicVectorSystem`` without state aborts a
+    diagram with continuous state in Drake 1.51, hence a discrete integral.)
+    """
+
+    def __init__(self, ninja: NinjaModel, config: ControllerConfig, time_step_s: float = 0.001):
+        super().__init__()
+        n = ninja.num_joints
+        kp, kd, ki = (np.asarray(g, dtype=float) for g in (config.kp, config.kd, config.ki))
+        integrate = bool(np.any(ki))
+        inputs = symbolic.MakeVectorContinuousVariable((6 if integrate else 5) * n, "u")
+        q, v, q_d, v_d, a_d = (inputs[k * n:(k + 1) * n] for k in range(5))
+        # Written joint by joint with Python floats: numpy's float arrays times symbolic ones warn.
+        law = [a_d[i] + float(kp[i]) * (q_d[i] - q[i]) + float(kd[i]) * (v_d[i] - v[i]) for i in range(n)]
+        if integrate:
+            law = [law[i] + float(ki[i]) * inputs[5 * n + i] for i in range(n)]
+        commanded = [_guard(q[i], v[i], law[i], ninja.q_lower[i], ninja.q_upper[i], ninja.v_max[i],
+                            BRAKING_ACCELERATION_RADPS2[i], _SymbolicMath) for i in range(n)]
+        builder = DiagramBuilder()
+        gather = builder.AddNamedSystem("inputs", Multiplexer([2 * n, 2 * n, n] + ([n] if integrate else [])))
+        law_system = builder.AddNamedSystem("law", SymbolicVectorSystem(input=inputs, output=commanded))
+        builder.Connect(gather.get_output_port(), law_system.get_input_port())
+        for index, name in enumerate(("estimated_state", "desired_state", "desired_acceleration")):
+            builder.ExportInput(gather.get_input_port(index), name)
+        if integrate:
+            # q_d − q from the two states, summed each step.
+            error = builder.AddNamedSystem("position_error", MatrixGain(np.hstack([
+                -np.eye(n), np.zeros((n, n)), np.eye(n), np.zeros((n, 2 * n))])))
+            gather_states = builder.AddNamedSystem("states", Multiplexer([2 * n, 2 * n, n]))
+            integral = builder.AddNamedSystem("integral", DiscreteTimeIntegrator(n, time_step_s))
+            for index, name in enumerate(("estimated_state", "desired_state", "desired_acceleration")):
+                builder.ConnectInput(name, gather_states.get_input_port(index))
+            builder.Connect(gather_states.get_output_port(), error.get_input_port())
+            builder.Connect(error.get_output_port(), integral.get_input_port())
+            builder.Connect(integral.get_output_port(), gather.get_input_port(3))
+        builder.ExportOutput(law_system.get_output_port(), "commanded_acceleration")
+        builder.BuildInto(self)
+
+
+class DirectionKeepingTorqueLimit(Diagram):
     """The iiwa 7's torque limits, applied by ``direction_keeping_torques``.
 
     Inputs ``requested_torque`` (N·m, inverse dynamics of the commanded acceleration) and ``bias_torque``
-    (N·m, the same at zero acceleration); output ``applied_torque`` (N·m).
+    (N·m, the same at zero acceleration); output ``applied_torque`` (N·m). C++ systems, as
+    ``GuardedAccelerationCommand``.
     """
 
     def __init__(self, tau_max: np.ndarray):
         super().__init__()
-        self._tau_max = np.asarray(tau_max, dtype=float)
-        n = len(self._tau_max)
-        self._requested = self.DeclareVectorInputPort("requested_torque", n)
-        self._bias = self.DeclareVectorInputPort("bias_torque", n)
-        self.DeclareVectorOutputPort("applied_torque", n, self._calc)
-
-    def _calc(self, context: Context, output) -> None:
-        output.SetFromVector(direction_keeping_torques(self._requested.Eval(context), self._bias.Eval(context),
-                                                       self._tau_max))
+        tau_max = np.asarray(tau_max, dtype=float)
+        n = len(tau_max)
+        inputs = symbolic.MakeVectorContinuousVariable(2 * n, "u")
+        applied = _direction_keeping(inputs[:n], inputs[n:], tau_max, _SymbolicMath)
+        builder = DiagramBuilder()
+        gather = builder.AddNamedSystem("inputs", Multiplexer([n, n]))
+        law = builder.AddNamedSystem("law", SymbolicVectorSystem(input=inputs, output=applied))
+        builder.Connect(gather.get_output_port(), law.get_input_port())
+        builder.ExportInput(gather.get_input_port(0), "requested_torque")
+        builder.ExportInput(gather.get_input_port(1), "bias_torque")
+        builder.ExportOutput(law.get_output_port(), "applied_torque")
+        builder.BuildInto(self)
 
 
 class ArmController(Diagram):
@@ -378,12 +446,14 @@ class ArmController(Diagram):
     when ``config.clip_torques`` is off, as under the paper's conditions) and ``requested_torque`` (before
     it). Inside: ``GuardedAccelerationCommand``, Drake's ``InverseDynamics`` on the ninja plant (gravity
     included) and ``DirectionKeepingTorqueLimit`` (beside a zero-acceleration inverse dynamics for its bias).
+    ``time_step_s`` is the period (s) at which the integral term sums the position error: the plant's step.
     """
 
-    def __init__(self, ninja: NinjaModel, config: ControllerConfig):
+    def __init__(self, ninja: NinjaModel, config: ControllerConfig, time_step_s: float = 0.001):
         super().__init__()
         builder = DiagramBuilder()
-        command = builder.AddNamedSystem("guarded_acceleration", GuardedAccelerationCommand(ninja, config))
+        command = builder.AddNamedSystem("guarded_acceleration", GuardedAccelerationCommand(ninja, config,
+                                                                                            time_step_s))
         dynamics = builder.AddNamedSystem("inverse_dynamics", InverseDynamics(
             ninja.plant, InverseDynamics.InverseDynamicsMode.kInverseDynamics))
         # The paper's conditions clip nothing (``controller.clip_torques`` off, or limits not finite).
@@ -431,7 +501,7 @@ def add_arm_controller(builder: DiagramBuilder, dojo: Dojo, ninja: NinjaModel,
     ``desired_state`` and ``desired_acceleration`` inputs. Returns the controller and its ``applied_torque``
     output (N·m, after the clip to the iiwa 7 limits), for checking the limits afterwards.
     """
-    controller = builder.AddNamedSystem("arm_controller", ArmController(ninja, config))
+    controller = builder.AddNamedSystem("arm_controller", ArmController(ninja, config, dojo.plant.time_step()))
     builder.Connect(dojo.plant.get_state_output_port(dojo.arm), controller.get_input_port_estimated_state())
     builder.Connect(controller.GetOutputPort("applied_torque"), dojo.plant.get_actuation_input_port(dojo.arm))
     return controller, controller.GetOutputPort("applied_torque")

@@ -36,6 +36,35 @@ class NinjaModel:
         self.home_q = np.asarray(HOME_Q, dtype=float)
         self.blade = KATANA_BLADE
         self._forces = MultibodyForces(plant)
+        self.blade_lever_arms_m, self.reach_centre_W = self._blade_lever_arms()
+
+    @property
+    def reach_radius_m(self) -> float:
+        """Every point of the arm's moving links and of the katana lies within this distance (m) of
+        ``reach_centre_W`` (the first joint's origin, on its axis), whatever the configuration."""
+        return float(self.blade_lever_arms_m[0])
+
+    def _blade_lever_arms(self) -> tuple[np.ndarray, np.ndarray]:
+        """For each joint, a bound (m) on the distance from its axis to any point of the blade, whatever the
+        configuration: the fixed distances from joint origin to joint origin down the chain (each pair is
+        fixed in one link), then from the last joint's origin to the farthest corner of the blade box (the
+        katana's farthest point: the blade reaches past its hilt). Also the first joint's origin (W, m)."""
+        plant, context = self.plant, self.plant.CreateDefaultContext()
+        joints = [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
+                  if plant.get_joint(index).num_velocities() == 1]
+        origins = [joint.frame_on_child().CalcPoseInWorld(context).translation() for joint in joints]
+        blade = self.blade
+        X_WK = self.katana_frame.CalcPoseInWorld(context)
+        corners_K = np.array([[sx * 0.5 * blade.width, y, sz * 0.5 * blade.thickness]
+                              for sx in (-1, 1) for y in (blade.y_min, blade.y_max) for sz in (-1, 1)])
+        to_blade = max(np.linalg.norm(X_WK.multiply(c) - origins[-1]) for c in corners_K)
+        links = [np.linalg.norm(b - a) for a, b in zip(origins[:-1], origins[1:], strict=True)]
+        return np.array([sum(links[j:]) + to_blade for j in range(len(joints))]), origins[0]
+
+    def blade_speed_bound(self, joint_speeds: np.ndarray) -> float:
+        """A bound (m/s) on the speed of every point of the blade when no joint moves faster than
+        ``joint_speeds`` (rad/s): each joint adds at most its speed times its lever arm."""
+        return float(np.abs(np.asarray(joint_speeds, dtype=float)) @ self.blade_lever_arms_m)
 
     @property
     def num_joints(self) -> int:

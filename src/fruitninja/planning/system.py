@@ -90,8 +90,10 @@ class Schedule:
 
     def active_swing(self, t: float) -> SwingPlan | None:
         """The last accepted swing that has started by sim time ``t`` (s)."""
-        started = [s for s in self.swings if s.start_time_s <= t]
-        return started[-1] if started else None
+        for swing in reversed(self.swings):  # in time order
+            if swing.start_time_s <= t:
+                return swing
+        return None
 
     def pending_swing(self, t: float) -> SwingPlan | None:
         """The accepted swing that has not started yet at sim time ``t`` (s), if any."""
@@ -118,6 +120,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         self._latest_cut_s = latest_cut_s
         self._paper_targets = paper_targets or {}
         self._nq = len(home_q)
+        self._held = None  # the last held reference: (swing, before it, held pose, value), a pure function's
         controller = controller or ControllerConfig()
         self._kp = np.asarray(controller.kp, dtype=float)
         self._kd = np.asarray(controller.kd, dtype=float)
@@ -135,6 +138,10 @@ class SwingPlannerSystem(CollectableLeafSystem):
                                      {self._desired_cache.ticket()})
         self.DeclareVectorOutputPort("desired_acceleration", BasicVector(self._nq),
                                      self._calc_desired_acceleration, {self._desired_cache.ticket()})
+        # The three in one vector, computed in one call: the episode's controller reads this port through a
+        # C++ demultiplexer, once per simulator step, where each Python call costs.
+        self.DeclareVectorOutputPort("desired_reference", BasicVector(3 * self._nq), self._calc_desired_reference,
+                                     {self.time_ticket(), self.abstract_state_ticket(self._schedule_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period_s, 0.0, self._update)
 
     def schedule(self, context: Context) -> Schedule:
@@ -155,6 +162,24 @@ class SwingPlannerSystem(CollectableLeafSystem):
 
     def _calc_desired_acceleration(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._desired(context)[2])
+
+    def _calc_desired_reference(self, context: Context, output: BasicVector) -> None:
+        t = context.get_time()
+        schedule = self.schedule(context)
+        swing = schedule.active_swing(t)
+        if swing is None or swing.trajectory is None or not (
+                swing.start_time_s <= t < swing.end_time_s):
+            # Holding (before a swing, after it, or with none): the value changes only with the swing (kept
+            # referenced here, so it is compared by identity) and the held pose.
+            before = swing is not None and t < swing.start_time_s
+            hold = schedule.hold_q.tobytes()
+            kept = self._held
+            if kept is None or kept[0] is not swing or kept[1] != before or kept[2] != hold:
+                q = evaluate_swing(swing, schedule.hold_q, t)[0]
+                kept = self._held = (swing, before, hold, np.concatenate([q, np.zeros(2 * self._nq)]))
+            output.SetFromVector(kept[3])
+            return
+        output.SetFromVector(np.concatenate(evaluate_swing(swing, schedule.hold_q, t)))
 
     # ----------------------------------------------------------------------------------------------
     def _latency_guess(self, schedule: Schedule) -> float:
