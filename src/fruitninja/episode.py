@@ -57,9 +57,9 @@ PLAN_ATTRIBUTION_RADIUS_M = 0.25
 SETTLE_CHECK_PERIOD_S = 0.05
 """How often (s of sim time) an episode that may stop when settled checks whether it has (``Episode.settled``)."""
 
-SETTLED_REACH_MARGIN_M = 0.3
-"""An object counts as out of the arm's reach when it is this far (m, beyond its radius) outside the sphere
-every point of the arm and katana stays in: room for a camera's prediction error, so no planner aims there."""
+SETTLED_REACH_MARGIN_M = 0.1
+"""A prediction the planner sees counts as out of the arm's reach only this far (m, beyond its radius) outside
+the sphere every point of the arm and katana stays in: no cut the planner could aim at lies there."""
 
 SETTLED_SPEED_RADPS = 0.01
 """The arm counts as at rest when no joint moves faster than this (rad/s)."""
@@ -527,9 +527,10 @@ class Episode:
     def settled(self) -> bool:
         """True when nothing can change the episode's outcome any more: every object has been launched and is
         out of the arm's reach for good (below the sphere the arm and katana stay in, or outside it
-        horizontally and moving away: it flies ballistically and nothing pushes it back), the planner has no
-        swing running or waiting, and the arm is at rest. Episodes whose arm another command drives (not a
-        planner) never settle."""
+        horizontally and moving away: it flies ballistically and nothing pushes it back), so is every
+        prediction the planner sees (with ``SETTLED_REACH_MARGIN_M`` more), the planner has no swing running
+        or waiting, and the arm is at rest. Episodes whose arm another command drives (not a planner) never
+        settle."""
         if self._pending_launches or self.planner is None:
             return False
         root_context = self.simulator.get_context()
@@ -541,16 +542,22 @@ class Episode:
         plant_context = plant.GetMyContextFromRoot(root_context)
         if np.any(np.abs(plant.GetVelocities(plant_context, self.dojo.arm)) > SETTLED_SPEED_RADPS):
             return False
-        centre, reach = self.ninja.reach_centre_W, self.ninja.reach_radius_m + SETTLED_REACH_MARGIN_M
+        centre, reach = self.ninja.reach_centre_W, self.ninja.reach_radius_m
         bodies = [(fruit.body, fruit.radius_m) for fruit in self.dojo.fruits]
         bodies += [(slot, self.dojo.max_radius_m) for slot in self.dojo.piece_slots]
         for body, radius in bodies:
-            offset = plant.EvalBodyPoseInWorld(plant_context, body).translation() - centre
+            position = plant.EvalBodyPoseInWorld(plant_context, body).translation()
             velocity = plant.EvalBodySpatialVelocityInWorld(plant_context, body).translational()
-            below = offset[2] < -(reach + radius) and velocity[2] <= 0.0
-            away = (np.hypot(offset[0], offset[1]) > reach + radius
-                    and offset[0] * velocity[0] + offset[1] * velocity[1] >= 0.0)
-            if not (below or away):
+            if not _out_of_reach_for_good(position - centre, velocity, reach + radius):
+                return False
+        # Nor may the planner see anything it could aim at (a prediction off the truth, a phantom track).
+        source = self.predictions
+        predictions = (source.Eval(source.get_system().GetMyContextFromRoot(root_context))
+                       if source is not None else [])
+        for prediction in predictions:
+            offset = prediction.position_at(now) - centre
+            if not _out_of_reach_for_good(offset, prediction.velocity_at(now),
+                                          reach + prediction.radius_m + SETTLED_REACH_MARGIN_M):
                 return False
         return True
 
@@ -776,6 +783,16 @@ def run(scenario: Scenario) -> EpisodeResult:
     result.replay_html = episode.replay_html(result)
     release_diagram(episode.diagram)  # nothing reads the diagram again: free it (see fruitninja.resources)
     return result
+
+
+def _out_of_reach_for_good(offset_m: np.ndarray, velocity_mps: np.ndarray, reach_m: float) -> bool:
+    """True when a ballistic object at ``offset_m`` (W, m, from the centre of a sphere of radius ``reach_m``)
+    moving at ``velocity_mps`` never enters that sphere again: below it and not rising, or outside it
+    horizontally and not coming closer (gravity only changes the vertical velocity)."""
+    below = offset_m[2] < -reach_m and velocity_mps[2] <= 0.0
+    away = (np.hypot(offset_m[0], offset_m[1]) > reach_m
+            and offset_m[0] * velocity_mps[0] + offset_m[1] * velocity_mps[1] >= 0.0)
+    return bool(below or away)
 
 
 def _combo_sizes(objects: list[FruitResult], swings) -> list[int]:

@@ -201,6 +201,13 @@ def katana_sdf_path() -> Path:
     return models_dir() / "katana.sdf"
 
 
+@functools.cache
+def _model_text(path: Path) -> str:
+    """The text of a model file shipped with the package (read once: parsing from a file path makes Drake
+    look for package manifests around it, about 30 ms a file, every time; from its text, 1.5 ms)."""
+    return path.read_text()
+
+
 def add_package(parser: Parser) -> None:
     """Register :func:`models_dir` as package ``fruitninja_models`` in ``parser.package_map()``.
 
@@ -393,8 +400,8 @@ def add_arm_and_katana(
                 "network access"
             ) from exc
     else:
-        (arm,) = parser.AddModels(str(iiwa7_sdf_path()))
-    (katana,) = parser.AddModels(str(katana_sdf_path()))
+        (arm,) = parser.AddModels(file_contents=_model_text(iiwa7_sdf_path()), file_type="sdf")
+    (katana,) = parser.AddModels(file_contents=_model_text(katana_sdf_path()), file_type="sdf")
     if limits is not None:
         for index, name in enumerate(IIWA7_JOINT_NAMES):
             joint = plant.GetJointByName(name, arm)

@@ -13,6 +13,9 @@ from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
 from fruitninja.models import HOME_Q, KATANA_BLADE, ArmLimits, add_arm_and_katana, arm_limits
 
+FIRST_LINK_RADIUS_M = 0.15
+"""A bound (m) on how far the first link's geometry reaches from the line between the first two joints."""
+
 
 class NinjaModel:
     """Arm + katana in a continuous ``MultibodyPlant`` with its own context (not thread-safe).
@@ -36,19 +39,34 @@ class NinjaModel:
         self.home_q = np.asarray(HOME_Q, dtype=float)
         self.blade = KATANA_BLADE
         self._forces = MultibodyForces(plant)
-        self.blade_lever_arms_m, self.reach_centre_W = self._blade_lever_arms()
+        self.blade_lever_arms_m, origins = self._blade_lever_arms()
+        self.reach_centre_W, self.reach_radius_m = self._reach_sphere(origins)
 
-    @property
-    def reach_radius_m(self) -> float:
-        """Every point of the arm's moving links and of the katana lies within this distance (m) of
-        ``reach_centre_W`` (the first joint's origin, on its axis), whatever the configuration."""
-        return float(self.blade_lever_arms_m[0])
+    def _reach_sphere(self, origins: list[np.ndarray]) -> tuple[np.ndarray, float]:
+        """A sphere (centre in W, radius in m) every point of the moving arm and the katana stays in, whatever
+        the configuration: about the second joint's origin when it lies on the first joint's axis (the iiwa's
+        shoulder: then it never moves, and the first link, shorter than the rest of the arm, lies inside),
+        else about the first joint's origin."""
+        plant, context = self.plant, self.plant.CreateDefaultContext()
+        first = plant.get_joint(plant.GetJointIndices(self.arm)[0])
+        turned = plant.GetPositions(context)
+        turned[0] += 1.0
+        plant.SetPositions(context, turned)
+        joints = [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
+                  if plant.get_joint(index).num_velocities() == 1]
+        moved = joints[1].frame_on_child().CalcPoseInWorld(context).translation()  # origins: default q
+        first_link = np.linalg.norm(origins[1] - origins[0]) + FIRST_LINK_RADIUS_M
+        if first.num_velocities() == 1 and np.allclose(moved, origins[1], atol=1e-9) and (
+                first_link <= self.blade_lever_arms_m[1]):
+            return origins[1], float(self.blade_lever_arms_m[1])
+        return origins[0], float(self.blade_lever_arms_m[0])
 
-    def _blade_lever_arms(self) -> tuple[np.ndarray, np.ndarray]:
+    def _blade_lever_arms(self) -> tuple[np.ndarray, list[np.ndarray]]:
         """For each joint, a bound (m) on the distance from its axis to any point of the blade, whatever the
         configuration: the fixed distances from joint origin to joint origin down the chain (each pair is
         fixed in one link), then from the last joint's origin to the farthest corner of the blade box (the
-        katana's farthest point: the blade reaches past its hilt). Also the first joint's origin (W, m)."""
+        katana's farthest point: the blade reaches past its hilt). Also the joints' origins (W, m) at the
+        default configuration."""
         plant, context = self.plant, self.plant.CreateDefaultContext()
         joints = [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
                   if plant.get_joint(index).num_velocities() == 1]
@@ -59,7 +77,7 @@ class NinjaModel:
                               for sx in (-1, 1) for y in (blade.y_min, blade.y_max) for sz in (-1, 1)])
         to_blade = max(np.linalg.norm(X_WK.multiply(c) - origins[-1]) for c in corners_K)
         links = [np.linalg.norm(b - a) for a, b in zip(origins[:-1], origins[1:], strict=True)]
-        return np.array([sum(links[j:]) + to_blade for j in range(len(joints))]), origins[0]
+        return np.array([sum(links[j:]) + to_blade for j in range(len(joints))]), origins
 
     def blade_speed_bound(self, joint_speeds: np.ndarray) -> float:
         """A bound (m/s) on the speed of every point of the blade when no joint moves faster than
