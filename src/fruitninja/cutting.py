@@ -76,6 +76,9 @@ QUIET_HORIZON_MAX_S = 0.05
 """The monitor skips its per-step test for at most this long (s) after a test that found every object far from
 the blade (see ``CutMonitor._quiet_for``)."""
 
+QUIET_STRETCH_MIN_STEPS = 5
+"""A quiet stretch at least this many steps long is run with the monitor removed (its per-step call skipped)."""
+
 KNOCK_SPEED_FACTOR = 2.0
 """An object knocked by an arm link leaves it at most this many times the link's speed faster than it came
 (an elastic bounce off a body much heavier than itself)."""
@@ -268,6 +271,8 @@ class CutMonitor:
     # ``from``), and the advance that set it (a new advance may follow launches or a reset Context).
     _quiet: tuple[float, float, int] | None = field(default=None, repr=False)
     _advances: int = field(default=0, repr=False)
+    # Set when the monitor stops the simulator to skip a quiet stretch: the step time (s) to run to unwatched.
+    _quiet_until_s: float | None = field(default=None, repr=False)
 
     def __post_init__(self):
         self._plant = self.dojo.plant
@@ -293,8 +298,18 @@ class CutMonitor:
         """Advance towards ``t_end`` (s); stop early, and return True, when a contact (or a piece clear of the
         blade) waits to be applied with ``apply_pending``. The context then holds the state just before it."""
         self._advances += 1  # objects may have been launched, moved or the Context reset since the last call
-        if self.pending is None:
+        while self.pending is None:
             simulator.AdvanceTo(t_end)
+            if self._quiet_until_s is None:
+                break
+            # The monitor stopped at the start of a quiet stretch: run it without the monitor (a Python call
+            # at every step costs more than the test it would skip), then watch again.
+            quiet_end, self._quiet_until_s = min(self._quiet_until_s, t_end), None
+            simulator.clear_monitor()
+            try:
+                simulator.AdvanceTo(quiet_end)
+            finally:
+                simulator.set_monitor(self._monitor)
         return self.pending is not None
 
     def apply_pending(self, simulator: Simulator) -> CutEvent | None:
@@ -423,7 +438,14 @@ class CutMonitor:
         gaps = distances - view.target_radii - lookahead
         if not np.any(gaps <= 0.0):
             if not view.shielded:
-                self._quiet = (now, now + self._quiet_for(plant_context, view, gaps), self._advances)
+                until = now + self._quiet_for(plant_context, view, gaps)
+                self._quiet = (now, until, self._advances)
+                # The last step time before ``until``: the monitor's test there (which the stretch skips)
+                # would still have found nothing within its step.
+                last_quiet_step = math.ceil(until / self.time_step_s - 1.0 - 1e-9) * self.time_step_s
+                if last_quiet_step - now >= QUIET_STRETCH_MIN_STEPS * self.time_step_s:
+                    self._quiet_until_s = last_quiet_step
+                    return EventStatus.ReachedTermination(None, "quiet stretch")
             return EventStatus.DidNothing()
         query = self._plant.get_geometry_query_input_port().Eval(plant_context)
         blade = self.dojo.blade_geometry

@@ -128,7 +128,8 @@ def build_dojo(builder: DiagramBuilder, scenario: Scenario, objects: list[Object
     if objects is None:
         objects = [scenario.object_spec(i) for i in range(scenario.fruit.count)]
     limits = arm_limits(scenario.sim.arm_limits)
-    config = MultibodyPlantConfig(time_step=scenario.sim.time_step_s, discrete_contact_approximation="sap")
+    config = MultibodyPlantConfig(time_step=scenario.sim.time_step_s, discrete_contact_approximation="sap",
+                                  use_sampled_output_ports=False)
     plant, scene_graph = AddMultibodyPlant(config, builder)
     parser = Parser(plant)
     arm, katana = add_arm_and_katana(plant, parser, official=scenario.sim.official_arm_model, limits=limits)
