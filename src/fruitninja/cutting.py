@@ -310,6 +310,8 @@ class CutMonitor:
                 simulator.AdvanceTo(quiet_end)
             finally:
                 simulator.set_monitor(self._monitor)
+            if quiet_end >= t_end:  # another AdvanceTo(t_end) would handle the events due at t_end now
+                break
         return self.pending is not None
 
     def apply_pending(self, simulator: Simulator) -> CutEvent | None:

@@ -128,6 +128,9 @@ def build_dojo(builder: DiagramBuilder, scenario: Scenario, objects: list[Object
     if objects is None:
         objects = [scenario.object_spec(i) for i in range(scenario.fruit.count)]
     limits = arm_limits(scenario.sim.arm_limits)
+    # Live output ports: nothing reads the plant's sampled dynamics, and keeping the sample costs a fifth of each
+    # step (an abstract copy per step, and an unrestricted update where a discrete one does). A plan the planner
+    # makes at a step then drives that very step, and a cut's impulse reaches the controller at once.
     config = MultibodyPlantConfig(time_step=scenario.sim.time_step_s, discrete_contact_approximation="sap",
                                   use_sampled_output_ports=False)
     plant, scene_graph = AddMultibodyPlant(config, builder)
