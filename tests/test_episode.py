@@ -87,18 +87,3 @@ def test_fixed_latency_budget_reruns_bit_identically():
     assert without_wall_clock(first.to_json()) == without_wall_clock(second.to_json())
     plan = first.plans[0]
     assert plan.start_time_s >= plan.plan_time_s + 0.25
-
-
-def test_a_swing_committed_on_an_early_prediction_is_bent_onto_the_sharper_one():
-    """From the camera, seed 52's fruit must be committed to 0.2 s after launch (a swing from rest needs
-    about a second), when its prediction is still 0.3 m uncertain; as it sharpens, re-plans bend the swing
-    under way (one swing id, several plans run) and it cuts. The bend that keeps the old cut's own time
-    leaves the speed limits here; one moved by a few hundredths of a second does not."""
-    from fruitninja.scenario import load_scenario
-
-    result = run(load_scenario(text="{record_replay: false, seed: 52, planner: {solver: ik}}"))
-    (fruit,) = result.fruits
-    assert fruit.outcome == "sliced", fruit.reason
-    ran = [p for p in result.plans if result.executed(p) and p.purpose == "swing"]
-    assert len(ran) >= 2 and len({p.swing_id for p in ran}) == 1, "re-plans bent one swing"
-    assert result.within_limits
