@@ -82,11 +82,6 @@ WAIT_MARGIN_S = 0.1
 """Waiting for a surer prediction is chosen only while a swing could still start this long (s) after the
 next consultation."""
 
-KEEP_TIME_SHIFTS_S = (0.0, -0.02, 0.02, -0.04, 0.04)
-"""A re-plan first tries the previous plan's cut of a fruit at its own time, then this much earlier or later
-(s): of the cut states that continue the swing under way, one a little off its time may need less bending
-than the one at it (a swing planned close to the speed limits has little room to bend)."""
-
 RETARGET_PIECE_S = 0.08
 """A swing bent onto a re-targeted cut state is rebuilt from quintic pieces this long (s) or shorter."""
 
@@ -409,10 +404,9 @@ class PlanningRound:
         """
         first = not node.steps
         if first:
-            for shift_s in KEEP_TIME_SHIFTS_S:
-                kept = self._kept(fruit, shift_s)
-                if kept is not None:
-                    yield kept
+            kept = self._kept(fruit)
+            if kept is not None:
+                yield kept
         if not first or not self.start.resting:
             continuation = self._continuation(node, fruit)
             if continuation is not None:
@@ -480,9 +474,8 @@ class PlanningRound:
                     self.speed_shortfall[fruit.fruit_id] = speeds
         return candidate
 
-    def _kept(self, fruit: FruitPrediction, shift_s: float = 0.0) -> Candidate | None:
-        """The previous plan's cut of ``fruit``, still to come, for the fruit as now predicted (memo), at the
-        cut's time moved by ``shift_s`` (s): the old swing carried on that much longer (or shorter)."""
+    def _kept(self, fruit: FruitPrediction) -> Candidate | None:
+        """The previous plan's cut of ``fruit``, still to come, for the fruit as now predicted (memo)."""
         previous = self.request.previous
         if previous is None:
             return None
@@ -491,14 +484,10 @@ class PlanningRound:
         if not planned:
             return None
         cut = planned[0]
-        time_s = cut.time_s + shift_s
-        if time_s < self.now_s + MIN_CUT_GAP_S or time_s > self.request.latest_cut_s:
-            return None
-        q = np.clip(cut.q + shift_s * cut.qdot, self.planner.limits.q_lower, self.planner.limits.q_upper)
-        key = ("keep", self._keys[fruit.fruit_id], round(time_s * 1000.0), q.tobytes(), cut.qdot.tobytes())
+        key = ("keep", self._keys[fruit.fruit_id], round(cut.time_s * 1000.0), cut.q.tobytes(), cut.qdot.tobytes())
         return self._take(fruit, self.planner.memo.get(key, lambda: self._make_candidate(
-            fruit, time_s, key, lambda requirement: self.planner.cut_states.keep(
-                fruit, requirement, time_s, q, cut.qdot))), record=False)
+            fruit, cut.time_s, key, lambda requirement: self.planner.cut_states.keep(
+                fruit, requirement, cut.time_s, cut.q, cut.qdot))), record=False)
 
     def _continuation(self, node: Node, fruit: FruitPrediction) -> Candidate | None:
         """The cut of ``fruit`` on the way of the swing the arm is in after ``node`` (memo); None when the
