@@ -855,8 +855,12 @@ def _speed_traces(ninja: NinjaModel, times: np.ndarray, states: np.ndarray,
     origin_speeds, blade_speeds = [], []
     for x in states[::every]:
         q, v = x[:nq], x[nq:]
-        origin_speeds.append(np.linalg.norm(ninja.point_jacobian(q, np.zeros(3))[3:] @ v))
-        blade_speeds.append(max(np.linalg.norm(ninja.point_jacobian(q, p_K)[3:] @ v) for p_K in ends_K))
+        # The katana's spatial velocity once, then each point's: v_C = v_K + ω × (p_C − p_K).
+        twist = ninja.point_jacobian(q, np.zeros(3)) @ v
+        R_WK = ninja.katana_frame.CalcPoseInWorld(ninja.context).rotation().matrix()  # q set just above
+        omega, v_origin = twist[:3], twist[3:]
+        origin_speeds.append(np.linalg.norm(v_origin))
+        blade_speeds.append(max(np.linalg.norm(v_origin + np.cross(omega, R_WK @ p_K)) for p_K in ends_K))
     picked = times[::every].copy()
     return (picked, np.asarray(origin_speeds)), (picked.copy(), np.asarray(blade_speeds))
 

@@ -296,7 +296,6 @@ class ConvexPiece:
         remap = np.full(len(self.vertices), -1)
         remap[used] = np.arange(len(used))
         vertices = self.vertices[used]
-        lines = [f"v {x:.7g} {y:.7g} {z:.7g}" for x, y, z in vertices]
         faces = remap[triangles]
         if which == "skin":
             radial = vertices - self.sphere_centre
@@ -307,10 +306,11 @@ class ConvexPiece:
             normals = np.cross(b - a, c - a)
             normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
             normal_of = np.repeat(np.arange(len(faces))[:, None], 3, axis=1)
-        lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
-        lines += [" ".join(["f"] + [f"{v + 1}//{n + 1}" for v, n in zip(face, normal, strict=True)])
-                  for face, normal in zip(faces, normal_of, strict=True)]
-        return "\n".join(lines) + "\n"
+        # One format operation per block (a piece has hundreds of triangles; a line at a time is slow).
+        corners = np.stack([faces + 1, normal_of + 1], axis=-1).reshape(len(faces), -1)
+        return (("v %.7g %.7g %.7g\n" * len(vertices)) % tuple(vertices.ravel().tolist())
+                + ("vn %.6f %.6f %.6f\n" * len(normals)) % tuple(normals.ravel().tolist())
+                + ("f %d//%d %d//%d %d//%d\n" * len(faces)) % tuple(corners.ravel().tolist()))
 
 
 def _cap_in_frame(cap: MassProperties, axis: np.ndarray, centre: np.ndarray) -> MassProperties:
