@@ -852,17 +852,18 @@ def _speed_traces(ninja: NinjaModel, times: np.ndarray, states: np.ndarray,
     nq = ninja.num_joints
     blade = ninja.blade
     ends_K = (np.array([0.0, blade.y_min, 0.0]), np.array([0.0, blade.y_max, 0.0]))
-    origin_speeds, blade_speeds = [], []
-    for x in states[::every]:
-        q, v = x[:nq], x[nq:]
-        # The katana's spatial velocity once, then each point's: v_C = v_K + ω × (p_C − p_K).
-        twist = ninja.point_jacobian(q, np.zeros(3)) @ v
-        R_WK = ninja.katana_frame.CalcPoseInWorld(ninja.context).rotation().matrix()  # q set just above
-        omega, v_origin = twist[:3], twist[3:]
-        origin_speeds.append(np.linalg.norm(v_origin))
-        blade_speeds.append(max(np.linalg.norm(v_origin + np.cross(omega, R_WK @ p_K)) for p_K in ends_K))
+    picked_states = states[::every]
+    twists = np.empty((len(picked_states), 6))
+    rotations = np.empty((len(picked_states), 3, 3))
+    for i, x in enumerate(picked_states):
+        # The katana's spatial velocity once per sample; each point's follows: v_C = v_K + ω × (p_C − p_K).
+        twists[i] = ninja.point_jacobian(x[:nq], np.zeros(3)) @ x[nq:]
+        rotations[i] = ninja.katana_frame.CalcPoseInWorld(ninja.context).rotation().matrix()  # q set above
+    omega, v_origin = twists[:, :3], twists[:, 3:]
+    blade_speeds = np.max([np.linalg.norm(v_origin + np.cross(omega, rotations @ p_K), axis=1) for p_K in ends_K],
+                          axis=0) if len(twists) else np.zeros(0)
     picked = times[::every].copy()
-    return (picked, np.asarray(origin_speeds)), (picked.copy(), np.asarray(blade_speeds))
+    return (picked, np.linalg.norm(v_origin, axis=1)), (picked.copy(), blade_speeds)
 
 
 def limit_violations(ninja: NinjaModel, states: np.ndarray, torques: np.ndarray) -> dict[str, int]:
