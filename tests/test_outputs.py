@@ -80,9 +80,10 @@ def test_plans_name_their_target_and_the_swings_that_ran(three_fruit):
     _, result, document = three_fruit
     ran = [p for p in document["plans"] if p["executed"]]
     # A swing runs when its plan succeeded; a plan that cuts nothing may still move the arm: a stop (brought
-    # to rest when no cut is left) or a dodge (out of the way of what is still in flight).
-    assert ran and all(p["success"] or p["purpose"] in ("stop", "dodge") for p in ran), (
-        "only successful plans, stops and dodges run")
+    # to rest when no cut is left), a dodge (out of the way of what is still in flight) or a move to a ready
+    # pose (where a quick swing into a fruit still to come starts).
+    assert ran and all(p["success"] or p["purpose"] in ("stop", "dodge", "ready") for p in ran), (
+        "only successful plans, stops, dodges and moves to a ready pose run")
     assert len(ran) == len(result.swings)
     for plan in document["plans"]:
         assert plan["target"] == f"fruit {plan['fruit_id']}", plan

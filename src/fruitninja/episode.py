@@ -389,7 +389,7 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
 
 
 PURPOSE_WORDS = {"stop": "brought the arm to rest", "dodge": "moved the blade out of the way",
-                 "swing": "swung at something else"}
+                 "ready": "moved the arm to a ready pose for another fruit", "swing": "swung at something else"}
 """What a plan that took over a swing did, by its ``purpose``."""
 
 

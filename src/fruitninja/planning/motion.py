@@ -300,6 +300,73 @@ def swing_from_rest(rest_q: np.ndarray, end_q: np.ndarray, end_v: np.ndarray,
     return min(options, key=lambda segments: sum(s.duration for s in segments))
 
 
+CRUISE_ACCELERATION_SHARES = (1.0, 0.75, 0.5)
+"""A cruise (``cruise_segments``) accelerates at these shares of the acceleration limits, the first whose
+torques fit."""
+
+
+def cruise_segments(q0: np.ndarray, q1: np.ndarray, limits: MotionLimits) -> tuple[Segment, ...] | None:
+    """The arm from rest at ``q0`` to rest at ``q1`` along the straight line in joint space, as a trapezoid
+    in time: a uniform acceleration, a cruise at the speed limit of the joint that limits it, a uniform
+    deceleration (two or three segments; None when no acceleration share fits the torques).
+
+    A long move takes a quarter less than the quickest cubic (whose speed peaks at 1.5 times its mean, at
+    one instant): turning the wrist over, which is most of a swing from rest into a falling fruit, is such
+    a move. The accelerations step at the ends and where the cruise begins and ends, as a cubic's do at its
+    ends (the motors give a step in torque at once). Torques are checked at ``QUICK_TORQUE_INTERVALS`` + 1
+    points of each accelerating segment.
+    """
+    q0, q1 = np.asarray(q0, dtype=float), np.asarray(q1, dtype=float)
+    delta = q1 - q0
+    moving = np.abs(delta) > 1e-9
+    if not np.any(moving):
+        return None
+    # Progress s from 0 to 1 along q0 + s·delta: its speed and acceleration are bounded by every joint's.
+    top_speed = float(np.min(limits.v_limit[moving] / np.abs(delta[moving])))
+    for share in CRUISE_ACCELERATION_SHARES:
+        top_acceleration = float(np.min(share * limits.a_limit[moving] / np.abs(delta[moving])))
+        speed = min(top_speed, np.sqrt(top_acceleration))
+        ramp_s = speed / top_acceleration
+        ramp_share = 0.5 * speed * ramp_s
+        cruise_s = (1.0 - 2.0 * ramp_share) / speed
+        v, a = speed * delta, top_acceleration * delta
+        q_a, q_b = q0 + ramp_share * delta, q1 - ramp_share * delta
+        segments = [Segment.between(ArmState(q0, np.zeros_like(q0), a), ArmState(q_a, v, a), ramp_s)]
+        if cruise_s > 1e-6:
+            segments.append(Segment.between(ArmState(q_a, v, np.zeros_like(q0)), ArmState(q_b, v, np.zeros_like(q0)),
+                                            cruise_s))
+        segments.append(Segment.between(ArmState(q_b, v, -a), ArmState(q1, np.zeros_like(q0), -a), ramp_s))
+        if not all(limits.segment_ok(segment) for segment in segments):
+            return None
+        if limits.ninja is None or all(limits.segment_torques_ok(limits.ninja, segment, QUICK_TORQUE_INTERVALS)
+                                       for segment in (segments[0], segments[-1])):
+            return tuple(segments)
+    return None
+
+
+def ready_pose(end_q: np.ndarray, end_v: np.ndarray, limits: MotionLimits) -> tuple[np.ndarray, Segment] | None:
+    """Where the quickest swing into (``end_q``, ``end_v``) starts from rest, and that swing: the pose from
+    which a uniform acceleration, as hard as the limits allow, reaches ``end_v`` exactly at ``end_q`` (the
+    backswing pose of ``swing_from_rest``), and the cubic that does it. None when the pose is outside the
+    position limits or the swing leaves the limits."""
+    end_q, end_v = np.asarray(end_q, dtype=float), np.asarray(end_v, dtype=float)
+    accelerate = max(0.05, float(np.max(np.abs(end_v) / limits.a_limit)))
+    pose = end_q - 0.5 * accelerate * end_v
+    if not np.all((pose >= limits.q_lower) & (pose <= limits.q_upper)):
+        return None
+    swing = cubic_segment(pose, np.zeros_like(pose), end_q, end_v, accelerate)
+    return (pose, swing) if limits.segment_ok(swing) else None
+
+
+def move_to_rest(q0: np.ndarray, q1: np.ndarray, limits: MotionLimits) -> tuple[Segment, ...] | None:
+    """The quicker of the cubic (as a backswing repositions, ``swing_from_rest``) and the cruise
+    (``cruise_segments``) from rest at ``q0`` to rest at ``q1``; None when neither keeps the limits."""
+    cubic = shortest_segment(ArmState.at_rest(q0), q1, np.zeros_like(q0), limits, start_acceleration="natural")
+    cruise = cruise_segments(q0, q1, limits)
+    options = [o for o in ((cubic,) if cubic is not None else None, cruise) if o is not None]
+    return min(options, key=lambda segments: sum(s.duration for s in segments)) if options else None
+
+
 MIN_SEGMENT_S = 1e-9
 """Segments shorter than this (s) are left out of a chained trajectory."""
 

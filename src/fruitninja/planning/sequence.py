@@ -25,7 +25,7 @@ from fruitninja.planning.clearance import BladeSweep
 from fruitninja.planning.commit import CutConfidence
 from fruitninja.planning.intercept import CutState
 from fruitninja.planning.motion import ArmState, Segment
-from fruitninja.planning.types import FruitPrediction
+from fruitninja.planning.types import FruitPrediction, ReadyCut
 
 BEAM_WIDTH = 6
 """Partial sequences kept at each length."""
@@ -108,13 +108,20 @@ class Transition:
 
 @dataclass(frozen=True)
 class Tail:
-    """How a sequence ends: the motion after its last cut (follow-through, maybe a dodge) to a resting pose
-    clear of every object still in flight; ``conflicts`` as for ``Transition``."""
+    """How a sequence ends: the motion after its last cut (follow-through, maybe a dodge, or a move to a ready
+    pose) to a resting pose clear of every object still in flight; ``conflicts`` as for ``Transition``.
+
+    A ready ending rests where a quick swing into a fruit left uncut starts (``ready_cut``: the cut the pose
+    was chosen for, a ``types.ReadyCut``); the arm settles there at ``settled_s`` (sim time, s), when the
+    planner is to be asked again.
+    """
 
     start_s: float
     segments: tuple[Segment, ...]
     conflicts: frozenset[int]
     dodges: bool = False
+    ready_cut: ReadyCut | None = None
+    settled_s: float = float("nan")
 
 
 @dataclass(frozen=True)

@@ -197,6 +197,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
         start_s = t + latency_guess
         start = self._predicted_state(schedule, measured, t, start_s)
         moving = schedule.active_swing(start_s)
+        # The swing the arm last started, moving or come to rest: where it rests may be a ready pose.
+        latest = moving if moving is not None and moving.trajectory is not None else None
         previous = schedule.pending_swing(t) or (moving if moving is not None and moving.end_time_s > start_s
                                                  else None)
         in_view = tuple(snapshot.values())
@@ -208,7 +210,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
             swing_id=moving.swing_id if moving is not None and not start.resting else -1,
             rest_q=None if start.resting or moving is None else evaluate_swing(moving, schedule.hold_q,
                                                                                 moving.end_time_s)[0],
-            previous=previous)
+            previous=previous, ready_cut=None if latest is None else latest.ready_cut)
         plan = self._plan(request)
         carried_on = self._carried_on_cut(plan, previous, snapshot, cut, start_s)
         if carried_on is not None:

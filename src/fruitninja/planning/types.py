@@ -122,6 +122,18 @@ class SkippedFruit:
         return {"fruit_id": self.target_fruit_id, "track_id": self.fruit_id, "reason": self.reason}
 
 
+@dataclass(frozen=True)
+class ReadyCut:
+    """The cut a ready pose was chosen for: the planner's fruit id, the cut time (sim time, s), the
+    configuration (rad) its cut state was chosen near, and, for a cut that also meets a partner fruit just
+    before (a paired cut), that fruit's id. From these a plan made at the pose solves the same cut state."""
+
+    fruit_id: int
+    time_s: float
+    reference_q: np.ndarray
+    partner_id: int | None = None
+
+
 @dataclass
 class SwingPlan:
     """A planned swing: a joint trajectory for the arm, with when and where it should cut.
@@ -136,7 +148,8 @@ class SwingPlan:
     ``predicted_blade_speed_mps``, ``cut_point_uncertainty_m`` and ``blade_alone_ratio`` describe its first
     cut. ``success`` is True when the swing cuts at least one fruit; a plan without cuts can still carry a
     trajectory (``purpose`` ``stop``: bringing a moving arm to rest; ``dodge``: moving the resting blade
-    out of the predicted path of a fruit or bomb).
+    out of the predicted path of a fruit or bomb; ``ready``: moving it to a ready pose for a fruit still to
+    come).
     """
 
     solver: str
@@ -168,7 +181,8 @@ class SwingPlan:
     cut_point_uncertainty_m: float = float("nan")
     blade_alone_ratio: float = float("nan")
     # "swing" (cuts fruit), "stop" (brings the moving arm to rest), "dodge" (moves the blade out of the way),
-    # "wait" (no motion yet: waiting for a surer prediction), "" (nothing planned).
+    # "ready" (moves the arm to a ready pose for a fruit still to come, ``ready_cut``), "wait" (no motion
+    # yet: waiting for a surer prediction), "" (nothing planned).
     purpose: str = "swing"
     # True when the plan takes over a swing already under way (re-targeting mid-swing).
     retarget: bool = False
@@ -178,6 +192,9 @@ class SwingPlan:
     # Sim time (s) at which the planner asks to be consulted again even if no prediction changes: the end
     # of this swing when more cuts are intended after it, or when a pending swing must be confirmed.
     replan_at_s: float = float("nan")
+    # The cut the pose this swing comes to rest at was chosen for (a ready pose), None when it rests anywhere
+    # else; the plan made there tries that cut first.
+    ready_cut: ReadyCut | None = None
 
     @property
     def fruit_ids(self) -> tuple[int, ...]:
@@ -316,6 +333,8 @@ class PlanRequest:
     comes to rest (None: at ``start_q``), near which our planners choose their cut configurations.
     ``previous`` is the swing in progress or pending: its cuts still to come are tried first (re-solved near
     their cut states where a prediction moved), so a re-plan keeps, or re-targets, what is under way.
+    ``ready_cut`` is the cut the arm's resting pose (``rest_q``, else ``start_q``) was readied for
+    (``SwingPlan.ready_cut``): our planners try it first.
     """
 
     prediction: FruitPrediction
@@ -332,6 +351,7 @@ class PlanRequest:
     swing_id: int = -1
     rest_q: np.ndarray | None = None
     previous: SwingPlan | None = None
+    ready_cut: ReadyCut | None = None
 
     @property
     def objects(self) -> tuple[FruitPrediction, ...]:

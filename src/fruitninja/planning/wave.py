@@ -51,7 +51,9 @@ from fruitninja.planning.motion import (
     cubic_segment,
     evaluate_quintic,
     evaluate_swing,
+    move_to_rest,
     natural_end_acceleration,
+    ready_pose,
     rest_to_rest_segment,
     stop_segment,
     swing_from_rest,
@@ -63,6 +65,7 @@ from fruitninja.planning.types import (
     FruitPrediction,
     PlannedCut,
     PlanRequest,
+    ReadyCut,
     SkippedFruit,
     SwingPlan,
 )
@@ -115,6 +118,18 @@ every flight of the launch distribution."""
 
 REFERENCE_GRID_RAD = 0.1
 """The resting pose cut states are chosen near is rounded to this grid (rad)."""
+
+READY_CUT_TRIES = 8
+"""Cut times of one fruit tried for a ready pose (each costs up to two cut-state solves): a fruit's
+best-scoring moments are often the ones already out of reach."""
+
+READY_POSE_TOLERANCE_RAD = 1e-6
+"""An arm resting this close (rad, every joint) to a cut's ready pose is at it: the swing from there is the
+ready pose's own (a trajectory's end differs from the pose it was made for by rounding only)."""
+
+READY_MARGIN_S = 0.05
+"""A ready pose is taken only when the swing from it into the cut could still start this long (s) after the
+consultation that plans it (asked for when the arm settles there)."""
 
 MEMO_ENTRIES = 4000
 """Results remembered between plans (cut states, motions, sweeps): the oldest are forgotten first."""
@@ -189,6 +204,13 @@ class _Ending:
     sweep: BladeSweep
     rest: BladeSweep
     dodges: bool
+    # A ready ending: the cut it is for, when the arm settles (s), the blade at rest
+    # there until the swing into that fruit starts (the fruit must keep clear of it that long; later the
+    # swing cuts it), and that swing (which must keep clear of the others, or the pose is of no use).
+    ready_cut: ReadyCut | None = None
+    settled_s: float = float("nan")
+    waiting: BladeSweep | None = None
+    swing: BladeSweep | None = None
 
 
 class WavePlanner:
@@ -298,6 +320,11 @@ class WavePlanner:
             plan.swing_id = request.swing_id
         if following is not None:
             plan.replan_at_s = plan.end_time_s - problem.replan_lead_s
+            if following.transition.kind == "ready":
+                plan.ready_cut = problem.ready_cut(best.steps[:len(steps)], following.candidate)
+        elif ending is not None and ending.ready_cut is not None:
+            plan.replan_at_s = problem.consult_for(ending.settled_s)
+            plan.ready_cut = ending.ready_cut
         return self._judge_commitment(problem, plan, cuts[0])
 
     def _judge_commitment(self, problem: PlanningRound, plan: SwingPlan, first: Candidate) -> SwingPlan:
@@ -347,6 +374,12 @@ class WavePlanner:
             plan.start_time_s = ending.start_s
             plan.end_time_s = ending.start_s + float(sum(s.duration for s in segments))
             plan.purpose = "dodge" if ending.dodges else "stop"
+            if ending.ready_cut is not None:
+                plan.purpose = "ready"
+                plan.fruit_id, plan.ready_cut = ending.ready_cut.fruit_id, ending.ready_cut
+                plan.replan_at_s = problem.consult_for(ending.settled_s)
+                plan.message = (f"moving to a ready pose for fruit {ending.ready_cut.fruit_id}'s cut at "
+                                f"{ending.ready_cut.time_s:.3f} s ({message})")
             if not problem.start.resting:
                 plan.swing_id = request.swing_id
                 plan.retarget = True
@@ -392,6 +425,7 @@ class PlanningRound:
         self.reached: frozenset[int] = frozenset()
         self.attempts = 0
         self._keys = {o.fruit_id: prediction_key(o) for o in self.objects}
+        self._by_id = {o.fruit_id: o for o in self.objects}
 
     # --- SequenceProblem --------------------------------------------------------------------------
     def options(self, node: Node, fruit: FruitPrediction) -> Iterator[Candidate]:
@@ -407,6 +441,9 @@ class PlanningRound:
             kept = self._kept(fruit)
             if kept is not None:
                 yield kept
+            readied = self._readied(fruit)
+            if readied is not None:
+                yield readied
         if not first or not self.start.resting:
             continuation = self._continuation(node, fruit)
             if continuation is not None:
@@ -488,6 +525,31 @@ class PlanningRound:
         return self._take(fruit, self.planner.memo.get(key, lambda: self._make_candidate(
             fruit, cut.time_s, key, lambda requirement: self.planner.cut_states.keep(
                 fruit, requirement, cut.time_s, cut.q, cut.qdot))), record=False)
+
+    def _readied(self, fruit: FruitPrediction) -> Candidate | None:
+        """The cut of ``fruit`` the arm's resting pose was readied for (``PlanRequest.ready_cut``), solved as
+        the plan that chose the pose solved it (near the same reference, so the same cut state: its swing
+        from the pose is the short one that pose was made for); None when there is none, it is too soon
+        now, or its partner fruit is no longer in view.
+
+        Tried before the fruit's best-scoring cut times: one of those out of reach would otherwise rule out
+        this one as "a little earlier, about as long a swing" (``sequence.extend``)."""
+        ready = self.request.ready_cut
+        if ready is None or ready.fruit_id != fruit.fruit_id or ready.time_s < self.now_s + MIN_FIRST_CUT_S:
+            return None
+        reference = np.asarray(ready.reference_q, dtype=float)
+        if ready.partner_id is None:
+            return self.candidate(fruit, ready.time_s, reference, record=False)
+        partner = self._by_id.get(ready.partner_id)
+        if partner is None or partner.is_bomb:
+            return None
+        return self.paired_candidate(fruit, partner, ready.time_s, reference)
+
+    def ready_cut(self, steps: tuple, candidate: Candidate) -> ReadyCut:
+        """The ``ReadyCut`` of ``candidate`` when it is cut after ``steps`` (from a ready pose)."""
+        node = Node(steps=tuple(steps), cut=frozenset(), state=self.start, time_s=self.now_s, value=0.0)
+        return ReadyCut(fruit_id=candidate.fruit_id, time_s=candidate.time_s, reference_q=self._rest_after(node),
+                        partner_id=candidate.partner_id if candidate.variant == "paired" else None)
 
     def _continuation(self, node: Node, fruit: FruitPrediction) -> Candidate | None:
         """The cut of ``fruit`` on the way of the swing the arm is in after ``node`` (memo); None when the
@@ -587,14 +649,30 @@ class PlanningRound:
         return candidate if candidate is not None and candidate.confidence.fits else None
 
     def tail(self, node: Node) -> Tail | None:
-        """The first ending of ``node`` (its follow-through, else a dodge to a safe pose) clear of every
-        object it does not cut.
+        """The first ending of ``node`` clear of every object it does not cut: when it leaves fruit uncut, a
+        move to a ready pose for one of them (the soonest cut first, see ``_make_ready_ending``); then its
+        follow-through, else a dodge to a safe pose.
 
         For the empty sequence, the ending with the fewest conflicts when none is clear (the arm must do
-        something); for a sequence of cuts, None then.
+        something); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
         """
         from_key = self.root_key if not node.steps else node.last.key
         ignore = set(node.cut)
+        for ending, key in self._ready_endings(node, from_key):
+            if id(ending.segments) in self.excluded:
+                continue
+            target = ending.ready_cut.fruit_id
+            others = {o.fruit_id for o in self.objects if o.fruit_id != target}
+            conflicts = (self._conflicts_of(("ready-move", *key), ending.sweep, ignore)
+                         | self._conflicts_of(("ready-rest", *key), ending.rest, ignore | {target})
+                         | self._conflicts_of(("ready-wait", *key), ending.waiting, ignore | others)
+                         | self._conflicts_of(("ready-swing", *key), ending.swing, ignore | {target}))
+            strikes = self.planner.memo.get(("ready-early", *key), lambda e=ending: (
+                self.planner.clearance.strikes_target_early(e.swing, self._by_id[e.ready_cut.fruit_id],
+                                                            e.ready_cut.time_s)))
+            if not conflicts and not strikes:
+                return Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
+                            ready_cut=ending.ready_cut, settled_s=ending.settled_s)
         best = None
         for index in range(1 + len(DODGE_POSES)):
             ending = self.planner.memo.get(("ending", from_key, index), lambda i=index: self._make_ending(node, i))
@@ -774,6 +852,9 @@ class PlanningRound:
             retarget = self._retarget(candidate)
             if retarget is not None:
                 motions.append(retarget)
+            carry = self._carry(candidate)
+            if carry is not None:
+                motions.append(carry)
         direct = None
         if gap > 1e-3:
             if node.steps:
@@ -794,8 +875,97 @@ class PlanningRound:
                     hold = Segment.hold(stop.end.q, gap - used)
                     fresh = self._motion("fresh", start_s, (stop, hold, *approach), 1, start_s + stop.duration
                                          + hold.duration)
-        preferred = [direct, fresh] if gap <= DIRECT_MAX_S else [fresh, direct]
+        ready = self._ready_motion(node, candidate, stop) if node.steps else None
+        preferred = [direct, fresh, ready] if gap <= DIRECT_MAX_S else [fresh, ready, direct]
         return motions + [m for m in preferred if m is not None]
+
+    def _ready_geometry(self, candidate: Candidate) -> tuple[np.ndarray, Segment] | None:
+        """The ready pose of ``candidate`` and the swing from it into the cut (``motion.ready_pose``; memo)."""
+        return self.planner.memo.get(("ready-pose", candidate.key), lambda: ready_pose(
+            candidate.cut.q, candidate.cut.qdot, self.planner.limits))
+
+    def _move_to_rest(self, q0: np.ndarray, q1: np.ndarray) -> tuple[Segment, ...] | None:
+        """The quickest move from rest at ``q0`` to rest at ``q1`` (``motion.move_to_rest``; memo)."""
+        return self.planner.memo.get(("move", q0.tobytes(), q1.tobytes()), lambda: move_to_rest(
+            q0, q1, self.planner.limits))
+
+    def _ready_motion(self, node: Node, candidate: Candidate, stop: Segment | None) -> _Motion | None:
+        """From ``node``'s cut into ``candidate`` by way of its ready pose: the follow-through (``stop``), the
+        quickest move to the ready pose, a hold there, and the short swing from it into the cut.
+
+        The same time as a fresh swing's backswing when the move is a cubic, but a cruise
+        (``motion.cruise_segments``) makes the long moves (turning the blade over for a falling fruit) a
+        quarter quicker; and the arm waits at the ready pose, not where it stopped, so the plan made when it
+        gets there (the swing runs to the ready pose, see ``ReadyCut``) swings in as late as it can. None
+        when any part leaves the limits or it does not fit in the time to the cut."""
+        if stop is None or candidate.variant not in ("swing", "paired"):
+            return None
+        ready = self._ready_geometry(candidate)
+        if ready is None:
+            return None
+        pose, swing = ready
+        move = self._move_to_rest(stop.end.q, pose)
+        if move is None:
+            return None
+        used = stop.duration + sum(s.duration for s in move) + swing.duration
+        gap = candidate.time_s - node.time_s
+        if used > gap + 1e-9:
+            return None
+        hold = Segment.hold(pose, gap - used)
+        return self._motion("ready", node.time_s, (stop, *move, hold, swing), 1 + len(move),
+                            candidate.time_s - swing.duration)
+
+    def _carry(self, candidate: Candidate) -> _Motion | None:
+        """The move under way to a ready pose (the previous plan's, ``PlanRequest.ready_cut``) carried on to its
+        end, a hold there, and the swing from it into ``candidate``, the cut that pose was made for: a re-plan
+        made while the arm gets to its ready pose keeps going there. None when there is no such move, the
+        candidate is another cut, or the rest of the move leaves the limits (checked as a bent swing's)."""
+        previous, ready = self.request.previous, self.request.ready_cut
+        if (previous is None or previous.trajectory is None or ready is None or self.start.resting
+                or ready.fruit_id != candidate.fruit_id or abs(ready.time_s - candidate.time_s) > 1e-6
+                or previous.end_time_s <= self.now_s + 1e-6):
+            return None
+
+        def old_state(t: float) -> ArmState:
+            return ArmState(*evaluate_swing(previous, self.start.q, t))
+
+        end = old_state(previous.end_time_s)
+        approach = self._approach(end.q, candidate)
+        if approach is None:
+            return None
+        remaining = previous.end_time_s - self.now_s
+        hold_s = candidate.time_s - previous.end_time_s - sum(s.duration for s in approach)
+        if hold_s < -1e-9:
+            return None
+        # The arm's tracking error now is taken up within RETARGET_RECOVERY_S, as a bent swing takes it up.
+        v_max = self.planner.ninja.v_max
+        first = old_state(self.now_s)
+        start_v = np.clip(self.start.v, -RETARGET_START_SPEED_CAP * v_max, RETARGET_START_SPEED_CAP * v_max)
+        zero = np.zeros_like(first.q)
+        recovery_s = min(RETARGET_RECOVERY_S, remaining)
+        recovery = Segment.between(ArmState(self.start.q - first.q, start_v - first.v, zero),
+                                   ArmState(zero, zero, zero), recovery_s)
+        pieces = max(1, int(np.ceil(remaining / RETARGET_PIECE_S)))
+        local = np.unique(np.concatenate([np.linspace(0.0, remaining, pieces + 1), [recovery_s]]))
+        rq, rv, ra = evaluate_quintic(recovery.coefficients, np.minimum(local, recovery_s))
+        after = local >= recovery_s
+        rq[after], rv[after], ra[after] = 0.0, 0.0, 0.0
+        states = []
+        for index, t in enumerate(local):
+            old = old_state(self.now_s + t)
+            states.append(ArmState(old.q + rq[index], old.v + rv[index], old.a + ra[index]))
+        states[-1] = ArmState.at_rest(end.q)
+        carried = tuple(Segment.between(a, b, local[i + 1] - local[i])
+                        for i, (a, b) in enumerate(zip(states[:-1], states[1:], strict=True)))
+        limits = self.planner.limits
+        bent = replace(limits, v_limit=np.maximum(limits.v_limit, RETARGET_SPEED_SHARE * v_max),
+                       a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
+        first_piece = replace(bent, v_limit=np.minimum(np.maximum(bent.v_limit, 1.1 * np.abs(start_v)),
+                                                       RETARGET_SPEED_CAP * v_max))
+        if not first_piece.segment_ok(carried[0]) or not all(bent.segment_ok(s) for s in carried[1:]):
+            return None
+        segments = (*carried, Segment.hold(end.q, max(hold_s, 0.0)), *approach)
+        return self._motion("carry", self.now_s, segments, 0, candidate.time_s - sum(s.duration for s in approach))
 
     def _retarget(self, candidate: Candidate) -> _Motion | None:
         """The swing under way (the previous plan's) bent onto ``candidate``: the old trajectory plus a
@@ -872,10 +1042,16 @@ class PlanningRound:
             last.state, self.planner.limits, keep_acceleration=False))
 
     def _approach(self, rest_q: np.ndarray, candidate: Candidate) -> tuple[Segment, ...] | None:
-        """The quickest swing from rest at ``rest_q`` into ``candidate`` (memo)."""
-        return self.planner.memo.get(
-            ("approach", rest_q.tobytes(), candidate.key),
-            lambda: swing_from_rest(rest_q, candidate.cut.q, candidate.cut.qdot, self.planner.limits))
+        """The quickest swing from rest at ``rest_q`` into ``candidate`` (memo): from its ready pose, the
+        uniform acceleration into the cut (``_ready_geometry``); elsewhere ``motion.swing_from_rest``."""
+
+        def make() -> tuple[Segment, ...] | None:
+            ready = self._ready_geometry(candidate) if candidate.variant in ("swing", "paired") else None
+            if ready is not None and np.allclose(ready[0], rest_q, rtol=0.0, atol=READY_POSE_TOLERANCE_RAD):
+                return (ready[1],)
+            return swing_from_rest(rest_q, candidate.cut.q, candidate.cut.qdot, self.planner.limits)
+
+        return self.planner.memo.get(("approach", rest_q.tobytes(), candidate.key), make)
 
     def _motion(self, kind: str, start_s: float, segments: tuple[Segment, ...], stops: int,
                 swing_start_s: float) -> _Motion:
@@ -905,6 +1081,78 @@ class PlanningRound:
         segments = (*first, move)
         return _Ending(start_s, segments, BladeSweep.along(ninja, start_s, list(segments)),
                        BladeSweep.resting(ninja, pose, stop_s + move.duration), True)
+
+    def _ready_endings(self, node: Node, from_key: tuple) -> list[tuple[_Ending, tuple]]:
+        """The ready endings of ``node`` for the fruit it leaves uncut, soonest cut first, each with its memo
+        key."""
+        found = []
+        for fruit in self.fruits:
+            if fruit.fruit_id in node.cut:
+                continue
+            # The ready pose is chosen for the consultation when the arm settles: its lead is part of the key.
+            key = (from_key, self._keys[fruit.fruit_id], round(self.replan_lead_s * 1000.0))
+            endings = self.planner.memo.get(("ready", *key), lambda f=fruit: self._make_ready_endings(node, f))
+            found.extend((ending, (*key, index)) for index, ending in enumerate(endings))
+        return sorted(found, key=lambda item: item[0].ready_cut.time_s)
+
+    def _make_ready_endings(self, node: Node, fruit: FruitPrediction) -> tuple[_Ending, ...]:
+        """After ``node``'s follow-through (or the stop), moves to rest at a ready pose for ``fruit``: where the
+        quickest swing into one of its cuts starts (``motion.ready_pose``), so that the plan made when the arm
+        settles there reaches it with that short swing.
+
+        A falling fruit must meet an edge turned up, and turning the blade over is the wrist's slowest
+        motion: made while the arm is free anyway (and as a cruise where that is quicker), it no longer
+        stands between the next plan and the cut. The cut states are chosen near where the arm rests after
+        ``node``; the plan made at the pose solves the same one first (``ReadyCut``). One ending for each
+        of the best-scoring cut times (up to ``READY_CUT_TRIES`` tried) whose swing from the pose starts
+        ``READY_MARGIN_S`` after that plan can move the arm; whether the blade keeps clear of everything on
+        the way, at rest and in that swing is judged by ``tail``.
+        """
+        planner = self.planner
+        ninja = planner.ninja
+        origin = self.start if not node.steps else node.last.state
+        stop = self._stop(node) if not origin.resting else None
+        if stop is None and not origin.resting:
+            return ()
+        first = (stop,) if stop is not None else ()
+        rest_q = stop.end.q if stop is not None else origin.q
+        stop_s = node.time_s + sum(s.duration for s in first)
+        reference = self._rest_after(node)
+        endings = []
+        tried = 0
+        for time_s in self._ranked_times(fruit):
+            if time_s < stop_s + self.replan_lead_s + MIN_FIRST_CUT_S + READY_MARGIN_S:
+                continue
+            if tried >= READY_CUT_TRIES:
+                break
+            tried += 1
+            candidate = self.candidate(fruit, time_s, reference, record=False)
+            ready = self._ready_geometry(candidate) if candidate is not None else None
+            if ready is None or np.allclose(ready[0], rest_q, atol=1e-3):
+                continue
+            pose = ready[0]
+            move = self._move_to_rest(rest_q, pose)
+            approach = self._approach(pose, candidate)
+            if move is None or approach is None:
+                continue
+            settled_s = stop_s + sum(s.duration for s in move)
+            swing_start_s = time_s - sum(s.duration for s in approach)
+            ready_by_s = settled_s + self.replan_lead_s + READY_MARGIN_S
+            if swing_start_s < ready_by_s or time_s < ready_by_s + MIN_FIRST_CUT_S:
+                continue
+            segments = (*first, *move)
+            endings.append(_Ending(
+                node.time_s, segments, BladeSweep.along(ninja, node.time_s, list(segments)),
+                BladeSweep.resting(ninja, pose, settled_s), False,
+                ready_cut=ReadyCut(fruit_id=fruit.fruit_id, time_s=time_s, reference_q=reference),
+                settled_s=settled_s, waiting=BladeSweep.resting(ninja, pose, settled_s, swing_start_s - settled_s),
+                swing=BladeSweep.along(ninja, swing_start_s, list(approach))))
+        return tuple(endings)
+
+    def consult_for(self, state_s: float) -> float:
+        """The sim time (s) to consult the planner so that the plan it makes starts from the arm's state at
+        ``state_s`` (s)."""
+        return state_s - (self.request.earliest_start_s - self.request.plan_time_s)
 
     def _conflicts_of(self, key: tuple, sweep: BladeSweep, ignore: set[int]) -> frozenset[int]:
         """Ids of the objects (not in ``ignore``) that the blade comes too close to along ``sweep``."""
