@@ -426,6 +426,10 @@ class PlanningRound:
         self.attempts = 0
         self._keys = {o.fruit_id: prediction_key(o) for o in self.objects}
         self._by_id = {o.fruit_id: o for o in self.objects}
+        ready, previous = request.ready_cut, request.previous
+        self._ready_key = None if ready is None else (
+            ready.fruit_id, round(ready.time_s * 1000.0), np.asarray(ready.reference_q, dtype=float).tobytes(),
+            ready.partner_id, None if previous is None else round(previous.end_time_s * 1000.0))
 
     # --- SequenceProblem --------------------------------------------------------------------------
     def options(self, node: Node, fruit: FruitPrediction) -> Iterator[Candidate]:
@@ -595,7 +599,8 @@ class PlanningRound:
     def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
         """Feasible, not excluded ways from ``node`` into ``candidate``, preferred first, with their conflicts."""
         from_key = self.root_key if not node.steps else node.last.key
-        key = ("motion", from_key, candidate.key)
+        # From the start, a move under way to a ready pose is a way in too (``_carry``): its cut is in the key.
+        key = ("motion", from_key, candidate.key, self._ready_key if not node.steps else None)
         motions = self.planner.memo.get(key, lambda: self._make_motions(node, candidate))
         if not motions and not node.steps:
             self.note(candidate.fruit_id, "time", "too little time left to swing to it")
