@@ -240,3 +240,22 @@ def test_the_quickest_segment_with_a_planning_model_is_the_quickest_whose_torque
     assert tight.torques_ok(ninja, q, v, a)
     np.testing.assert_allclose(fitting.end.q, end_q)
     np.testing.assert_allclose(fitting.end.v, end_v)
+
+
+def test_a_cruise_keeps_the_limits_and_beats_the_cubic_on_a_long_move():
+    """``cruise_segments``: rest to rest along the line between, the limiting joint at its speed limit for
+    most of the way, so a long move takes less than the quickest cubic; a short one reaches no cruise."""
+    from fruitninja.planning.motion import cruise_segments, shortest_segment
+
+    start, end = np.array([-0.9, 0.4]), np.array([0.9, -1.8])
+    cruise = cruise_segments(start, end, LIMITS)
+    assert cruise is not None and len(cruise) == 3
+    np.testing.assert_allclose(cruise[0].start.q, start)
+    np.testing.assert_allclose(cruise[-1].end.q, end)
+    assert not np.any(cruise[0].start.v) and not np.any(cruise[-1].end.v)
+    assert all(LIMITS.segment_ok(s) for s in cruise)
+    np.testing.assert_allclose(np.max(np.abs(cruise[1].start.v) / LIMITS.v_limit), 1.0)
+    cubic = shortest_segment(ArmState.at_rest(start), end, np.zeros(2), LIMITS, start_acceleration="natural")
+    assert sum(s.duration for s in cruise) < 0.85 * cubic.duration
+    short = cruise_segments(start, start + np.array([0.01, 0.0]), LIMITS)
+    assert len(short) == 2 and all(LIMITS.segment_ok(s) for s in short)

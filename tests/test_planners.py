@@ -10,9 +10,11 @@ import pytest
 
 from fruitninja.cutting import cut_requirements
 from fruitninja.launcher import plan_launches, sample_launches
+from fruitninja.planning.motion import ArmState
 from fruitninja.planning.registry import make_planner
 from fruitninja.planning.system import evaluate_swing
 from fruitninja.planning.types import FruitPrediction, PlanRequest
+from fruitninja.planning.wave import PlanningRound
 from tests.conftest import oracle_scenario
 
 SEEDS = range(6)
@@ -312,3 +314,50 @@ def test_two_fruit_side_by_side_off_the_blades_line_get_a_stroke_through_both(ni
     assert max(c.time_s for c in both.cuts) - min(c.time_s for c in both.cuts) < 0.05
     for cut in both.cuts:
         assert cut.edge_angle_deg <= 35.0 and cut.normal_speed_mps >= 1.25 * cut.required_normal_speed_mps
+
+
+def test_a_falling_fruit_after_a_rising_one_is_reached_by_way_of_its_ready_pose(ninja):
+    """Two fruit as in ``wave-3`` seed 8: one (2) cut on its way up at about 0.8 s, leaving the edge facing
+    down, and one (1) on its way down 0.9 s later. From where the follow-through comes to rest, no swing
+    from rest (a cubic, or a backswing) turns the blade over in time; by way of the falling fruit's ready
+    pose (reached by a cruise) it does. The first plan's swing ends at that pose, and the plan made there,
+    told what the pose was for, cuts the falling fruit with the short swing from it."""
+    from fruitninja.planning.motion import stop_segment, swing_from_rest
+
+    falling = FruitPrediction(fruit_id=1, reference_time_s=0.174, position_W=np.array([1.0, -1.2245, -3.0]),
+                              velocity_W=np.array([-0.1457, 0.5854, 9.8476]), radius_m=0.075, kind="paper")
+    rising = FruitPrediction(fruit_id=2, reference_time_s=0.2295, position_W=np.array([1.0, -0.5145, -3.0]),
+                             velocity_W=np.array([-0.1948, 0.0859, 8.7773]), radius_m=0.075, kind="paper")
+    planner = _planner(ninja, "ik")
+    request = PlanRequest(prediction=rising, predictions=(falling, rising), start_q=ninja.home_q,
+                          earliest_start_s=0.33, plan_time_s=0.28, latest_cut_s=3.7)
+    first = planner(request)
+    assert first.success and [c.fruit_id for c in first.cuts] == [2], first.summary()
+    ready = first.ready_cut
+    assert ready is not None and ready.fruit_id == 1, "the swing runs on to the falling fruit's ready pose"
+    assert ready.time_s - first.cuts[0].time_s > 0.5, "its cut is the falling one"
+    assert first.replan_at_s < first.end_time_s, "and the planner is asked again as the arm gets there"
+
+    # Without the ready pose it is out of reach: the quickest swing from the follow-through's rest into the
+    # very cut state the ready pose was made for comes too late.
+    problem = PlanningRound(planner, request)
+    cut = problem.candidate(falling, ready.time_s, np.asarray(ready.reference_q), record=False)
+    rising_cut = first.cuts[0]
+    stop = stop_segment(ArmState(rising_cut.q, rising_cut.qdot, np.zeros(7)), planner.limits, keep_acceleration=False)
+    fresh = swing_from_rest(stop.end.q, cut.cut.q, cut.cut.qdot, planner.limits)
+    assert rising_cut.time_s + stop.duration + sum(s.duration for s in fresh) > ready.time_s
+
+    q_ready, v_ready, _ = evaluate_swing(first, ninja.home_q, first.end_time_s)
+    assert not np.any(v_ready)
+    second = planner(PlanRequest(prediction=falling, predictions=(falling,), start_q=q_ready,
+                                 earliest_start_s=first.end_time_s + 0.01, plan_time_s=first.end_time_s - 0.04,
+                                 latest_cut_s=3.7, ready_cut=ready))
+    assert second.success and second.cuts[0].fruit_id == 1, second.message
+    assert second.cuts[0].time_s == pytest.approx(ready.time_s)
+    assert second.end_time_s - second.start_time_s < 0.6, "a short swing from the ready pose"
+    times = np.linspace(first.start_time_s, second.end_time_s, 600)
+    for plan in (first, second):
+        for t in times[(times >= plan.start_time_s) & (times <= plan.end_time_s)]:
+            q, v, _ = evaluate_swing(plan, ninja.home_q, t)
+            assert np.all(q >= ninja.q_lower) and np.all(q <= ninja.q_upper)
+            assert np.all(np.abs(v) <= ninja.v_max)
