@@ -226,6 +226,8 @@ class SwingPlan:
             "swing_id": int(self.swing_id),
             "retarget": bool(self.retarget),
             "commit": self.commit,
+            "ready_for": None if self.ready_cut is None else {"track_id": int(self.ready_cut.fruit_id),
+                                                              "cut_time_s": float(self.ready_cut.time_s)},
             "cuts": [cut.summary() for cut in self.cuts],
             "skipped": [item.summary() for item in self.skipped],
         }

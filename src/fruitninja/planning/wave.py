@@ -880,7 +880,8 @@ class PlanningRound:
                     hold = Segment.hold(stop.end.q, gap - used)
                     fresh = self._motion("fresh", start_s, (stop, hold, *approach), 1, start_s + stop.duration
                                          + hold.duration)
-        ready = self._ready_motion(node, candidate, stop) if node.steps else None
+        # By way of the ready pose only where no fresh swing is in time: it takes as long unless a cruise helps.
+        ready = self._ready_motion(node, candidate, stop) if node.steps and fresh is None else None
         preferred = [direct, fresh, ready] if gap <= DIRECT_MAX_S else [fresh, ready, direct]
         return motions + [m for m in preferred if m is not None]
 
