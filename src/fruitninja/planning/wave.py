@@ -7,12 +7,14 @@ velocity, acceleration), a plan
    (``fruitninja.planning.intercept``), with the chance it slices and how well its cut point is known
    (``fruitninja.planning.commit``);
 2. searches over sequences of cuts (``fruitninja.planning.sequence``): between two cuts the arm either
-   swings straight on (a combo) or comes to rest and swings again; a swing may also cut fruit it meets on
+   swings straight on (a combo) or comes to rest and swings again, from where it stopped or, when that is
+   too late, from the next cut's ready pose (where the quickest swing into it starts: the arm gets there
+   first, by a cruise where that beats a cubic, and waits there); a swing may also cut fruit it meets on
    its way edge first (a swept cut: two fruit side by side in one stroke, with cut states chosen to meet
    both where they fly close together); every motion keeps the joint limits and
    keeps the blade clear of every fruit it is not cutting and of every bomb
    (``fruitninja.planning.clearance``); a sequence ends at a resting pose clear of everything still in
-   flight (the follow-through's end, or a dodge to a safe pose);
+   flight (a ready pose for a fruit it leaves uncut, the follow-through's end, or a dodge to a safe pose);
 3. turns the first swing of the best sequence into a trajectory: ``ik`` plays its quintic segments one
    after another, ``kto`` optimises one B-spline through the same cut states at their cut times
    (``fruitninja.planning.kto``); both are checked against the torque limits by inverse dynamics;
@@ -20,7 +22,8 @@ velocity, acceleration), a plan
    reach; otherwise it waits for a surer prediction.
 
 Later swings of the sequence are planned when the arm gets to them (the planner is asked again; see
-``SwingPlan.replan_at_s``), so they use the newest predictions. What does not depend on the arm's state
+``SwingPlan.replan_at_s``), so they use the newest predictions; a swing that ends at a ready pose says which
+cut it readies for (``ReadyCut``), and the plan made there tries that cut first. What does not depend on the arm's state
 (cut states, the motions between them, their blade sweeps) is remembered between plans, keyed by the
 predictions' values, so re-planning is quick and gives exactly what planning from scratch would.
 """
@@ -204,9 +207,9 @@ class _Ending:
     sweep: BladeSweep
     rest: BladeSweep
     dodges: bool
-    # A ready ending: the cut it is for, when the arm settles (s), the blade at rest
-    # there until the swing into that fruit starts (the fruit must keep clear of it that long; later the
-    # swing cuts it), and that swing (which must keep clear of the others, or the pose is of no use).
+    # A ready ending: the cut it is for, when the arm settles (s), the blade at rest there until the swing into
+    # that fruit starts (the fruit must keep clear of it that long; later the swing cuts it), and that swing
+    # (which must keep clear of the others, or the pose is of no use).
     ready_cut: ReadyCut | None = None
     settled_s: float = float("nan")
     waiting: BladeSweep | None = None
@@ -655,7 +658,7 @@ class PlanningRound:
 
     def tail(self, node: Node) -> Tail | None:
         """The first ending of ``node`` clear of every object it does not cut: when it leaves fruit uncut, a
-        move to a ready pose for one of them (the soonest cut first, see ``_make_ready_ending``); then its
+        move to a ready pose for one of them (the soonest cut first, see ``_make_ready_endings``); then its
         follow-through, else a dodge to a safe pose.
 
         For the empty sequence, the ending with the fewest conflicts when none is clear (the arm must do
