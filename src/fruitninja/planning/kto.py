@@ -62,9 +62,10 @@ class KtoPlanner(WavePlanner):
         self._solver = ClarabelSolver()
 
     def make_trajectory(self, problem: PlanningRound, start_s: float, segments: list[Segment],
-                        cuts: list[Candidate]) -> tuple[object, float, float, str]:
+                        cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
         """The optimised B-spline through the swing's cut states, with its start and end times (s); the
-        segment chain when no spline passes every check.
+        segment chain when no spline passes every check. With ``exact_end`` (the chain ends at a ready pose)
+        the spline must come to rest exactly there, as soon as the chain does.
 
         A spline has continuous acceleration where the chain steps it, so it may need more time: from rest it
         may start earlier (into the wait before the chain's swing) and it may take a little longer to come to
@@ -75,7 +76,8 @@ class KtoPlanner(WavePlanner):
         resting = problem.start.resting
         lead_room = max(start_s - problem.now_s, 0.0) if resting else 0.0
         approach = cuts[0].time_s - start_s
-        settle = max(END_EXTENSION_MIN_S, END_EXTENSION_SHARE * segments[-1].duration)
+        settle = 0.0 if exact_end else max(END_EXTENSION_MIN_S, END_EXTENSION_SHARE * segments[-1].duration)
+        tolerance = 0.0 if exact_end else END_POSE_TOLERANCE_RAD
         first = ArmState.at_rest(segments[0].start.q) if resting else segments[0].start
         found = "no spline within the limits passes its cut states"
         for share in LEAD_SHARES:
@@ -85,7 +87,7 @@ class KtoPlanner(WavePlanner):
             anchors: list[float] = []
             for _ in range(2):
                 spline = self._optimise(first, segments[-1].end.q, spline_start, duration, cuts, chain, start_s,
-                                        anchors)
+                                        anchors, tolerance)
                 if spline is None:
                     break
                 times, q, v, a = sample_trajectory(spline, duration, CHECK_SAMPLES_PER_SECOND)
@@ -102,9 +104,10 @@ class KtoPlanner(WavePlanner):
         return chain, start_s, start_s + chain_duration, note
 
     def _optimise(self, first: ArmState, rest_q: np.ndarray, spline_start_s: float, duration: float,
-                  cuts: list[Candidate], chain, chain_start_s: float, anchors: list[float]) -> BsplineTrajectory | None:
+                  cuts: list[Candidate], chain, chain_start_s: float, anchors: list[float],
+                  end_tolerance_rad: float = END_POSE_TOLERANCE_RAD) -> BsplineTrajectory | None:
         """Solve the swing's QP (see the module) from ``first`` at ``spline_start_s`` for ``duration`` s,
-        ending at rest near ``rest_q``; None when it has no solution."""
+        ending at rest within ``end_tolerance_rad`` (rad) of ``rest_q``; None when it has no solution."""
         n = self.ninja.num_joints
         count = int(np.clip(np.ceil(CONTROL_POINTS_PER_SECOND * duration) + 2 * len(cuts) + 4,
                             MIN_CONTROL_POINTS, MAX_CONTROL_POINTS))
@@ -123,7 +126,7 @@ class KtoPlanner(WavePlanner):
         for cut in cuts:
             trajopt.AddPathPositionConstraint(cut.cut.q, cut.cut.q, normalised(cut.time_s))
             trajopt.AddPathVelocityConstraint(T * cut.cut.qdot, T * cut.cut.qdot, normalised(cut.time_s))
-        trajopt.AddPathPositionConstraint(rest_q - END_POSE_TOLERANCE_RAD, rest_q + END_POSE_TOLERANCE_RAD, 1.0)
+        trajopt.AddPathPositionConstraint(rest_q - end_tolerance_rad, rest_q + end_tolerance_rad, 1.0)
         trajopt.AddPathVelocityConstraint(np.zeros(n), np.zeros(n), 1.0)
         trajopt.AddPathAccelerationConstraint(np.zeros(n), np.zeros(n), 1.0)
         for t in anchors:

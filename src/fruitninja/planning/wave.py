@@ -259,10 +259,11 @@ class WavePlanner:
         return plan
 
     def make_trajectory(self, problem: PlanningRound, start_s: float, segments: list[Segment],
-                        cuts: list[Candidate]) -> tuple[object, float, float, str]:
+                        cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
         """The trajectory of a swing made of ``segments`` (from ``start_s``, s) through ``cuts``: the
         trajectory, its start and end (sim time, s; local time 0 at the start), and a note on how it was
-        made ("" when as planned)."""
+        made ("" when as planned). With ``exact_end`` it must come to rest where and when the segments do
+        (a ready pose, from which the next plan's swing is the short one it was made for)."""
         raise NotImplementedError
 
     # ----------------------------------------------------------------------------------------------
@@ -307,7 +308,10 @@ class WavePlanner:
         # The spline of ``kto`` passes through the swept cut states too, so it sweeps through those fruit
         # as the segments do.
         every_cut = sorted([*cuts, *(c for step in steps for c in step.swept)], key=lambda c: c.time_s)
-        trajectory, start_s, end_s, note = self.make_trajectory(problem, start_s, segments, every_cut)
+        ends_ready = (following.transition.kind == "ready" if following is not None
+                      else ending is not None and ending.ready_cut is not None)
+        trajectory, start_s, end_s, note = self.make_trajectory(problem, start_s, segments, every_cut,
+                                                                exact_end=ends_ready)
         plan = SwingPlan(
             solver=self.name, fruit_id=cuts[0].fruit_id, success=True, solve_time_s=0.0,
             plan_time_s=request.plan_time_s, trajectory=trajectory, start_time_s=start_s,
@@ -1183,8 +1187,8 @@ class ChainPlanner(WavePlanner):
     name = "ik"
 
     def make_trajectory(self, problem: PlanningRound, start_s: float, segments: list[Segment],
-                        cuts: list[Candidate]) -> tuple[object, float, float, str]:
-        """The segments played one after another (the search checked them)."""
+                        cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
+        """The segments played one after another (the search checked them; they end where they end)."""
         return chain_trajectory(segments), start_s, start_s + float(sum(s.duration for s in segments)), ""
 
 
