@@ -390,6 +390,12 @@ class WavePlanner:
             if not problem.start.resting:
                 plan.swing_id = request.swing_id
                 plan.retarget = True
+        previous = request.previous
+        if (plan.trajectory is None and not problem.start.resting and previous is not None
+                and previous.end_time_s > problem.now_s):
+            # Nothing to cut from the arm as it moves: ask again when the swing under way has come to rest,
+            # where a swing from rest may reach what is still in view (nothing else need change meanwhile).
+            plan.replan_at_s = problem.consult_for(previous.end_time_s)
         return plan
 
     def _torque_failure(self, segments: list[Segment]) -> int | None:
