@@ -415,7 +415,7 @@ class CutMonitor:
     def _monitor(self, root_context: Context) -> EventStatus:
         now = root_context.get_time()
         quiet = self._quiet
-        if QUIET_HORIZON_MAX_S > 0 and quiet is not None and quiet[2] == self._advances and quiet[0] <= now < quiet[1]:
+        if quiet is not None and quiet[2] == self._advances and quiet[0] <= now < quiet[1]:
             return EventStatus.DidNothing()
         view = self._view(root_context)
         plant_context = self._plant.GetMyContextFromRoot(root_context)

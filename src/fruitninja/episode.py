@@ -511,9 +511,9 @@ class Episode:
         while self._pending_launches and self._pending_launches[0].launch_time_s <= t:
             self.monitor.advance(self.simulator, self._pending_launches[0].launch_time_s)
             self._launch_due(self.time_s)
-        if stop_when_settled and self.settled_at_s is None:
+        if stop_when_settled:
             dt = self.scenario.sim.time_step_s
-            while self.time_s < t - 0.5 * dt:
+            while self.settled_at_s is None and self.time_s < t - 0.5 * dt:
                 # On the step grid: stopping between steps leaves the discrete state as a straight run would.
                 check_s = min(t, round((self.time_s + SETTLE_CHECK_PERIOD_S) / dt) * dt)
                 self.monitor.advance(self.simulator, check_s)
