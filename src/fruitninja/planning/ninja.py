@@ -52,14 +52,18 @@ class NinjaModel:
         turned = plant.GetPositions(context)
         turned[0] += 1.0
         plant.SetPositions(context, turned)
-        joints = [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
-                  if plant.get_joint(index).num_velocities() == 1]
-        moved = joints[1].frame_on_child().CalcPoseInWorld(context).translation()  # origins: default q
+        moved = self._revolute_joints()[1].frame_on_child().CalcPoseInWorld(context).translation()
         first_link = np.linalg.norm(origins[1] - origins[0]) + FIRST_LINK_RADIUS_M
         if first.num_velocities() == 1 and np.allclose(moved, origins[1], atol=1e-9) and (
                 first_link <= self.blade_lever_arms_m[1]):
             return origins[1], float(self.blade_lever_arms_m[1])
         return origins[0], float(self.blade_lever_arms_m[0])
+
+    def _revolute_joints(self) -> list:
+        """The arm's joints that move (one velocity each), base to wrist."""
+        plant = self.plant
+        return [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
+                if plant.get_joint(index).num_velocities() == 1]
 
     def _blade_lever_arms(self) -> tuple[np.ndarray, list[np.ndarray]]:
         """For each joint, a bound (m) on the distance from its axis to any point of the blade, whatever the
@@ -67,9 +71,8 @@ class NinjaModel:
         fixed in one link), then from the last joint's origin to the farthest corner of the blade box (the
         katana's farthest point: the blade reaches past its hilt). Also the joints' origins (W, m) at the
         default configuration."""
-        plant, context = self.plant, self.plant.CreateDefaultContext()
-        joints = [plant.get_joint(index) for index in plant.GetJointIndices(self.arm)
-                  if plant.get_joint(index).num_velocities() == 1]
+        context = self.plant.CreateDefaultContext()
+        joints = self._revolute_joints()
         origins = [joint.frame_on_child().CalcPoseInWorld(context).translation() for joint in joints]
         blade = self.blade
         X_WK = self.katana_frame.CalcPoseInWorld(context)

@@ -120,7 +120,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         self._latest_cut_s = latest_cut_s
         self._paper_targets = paper_targets or {}
         self._nq = len(home_q)
-        self._held = None  # the last held reference: (swing, before it, held pose, value), a pure function's
+        self._held = None  # the last held reference: (swing, held pose, value), a pure function's
         controller = controller or ControllerConfig()
         self._kp = np.asarray(controller.kp, dtype=float)
         self._kd = np.asarray(controller.kd, dtype=float)
@@ -169,15 +169,14 @@ class SwingPlannerSystem(CollectableLeafSystem):
         swing = schedule.active_swing(t)
         if swing is None or swing.trajectory is None or not (
                 swing.start_time_s <= t < swing.end_time_s):
-            # Holding (before a swing, after it, or with none): the value changes only with the swing (kept
-            # referenced here, so it is compared by identity) and the held pose.
-            before = swing is not None and t < swing.start_time_s
+            # Holding (after the last swing started, or with none): the value changes only with that swing
+            # (kept referenced here, so it is compared by identity) and the held pose.
             hold = schedule.hold_q.tobytes()
             kept = self._held
-            if kept is None or kept[0] is not swing or kept[1] != before or kept[2] != hold:
+            if kept is None or kept[0] is not swing or kept[1] != hold:
                 q = evaluate_swing(swing, schedule.hold_q, t)[0]
-                kept = self._held = (swing, before, hold, np.concatenate([q, np.zeros(2 * self._nq)]))
-            output.SetFromVector(kept[3])
+                kept = self._held = (swing, hold, np.concatenate([q, np.zeros(2 * self._nq)]))
+            output.SetFromVector(kept[2])
             return
         output.SetFromVector(np.concatenate(evaluate_swing(swing, schedule.hold_q, t)))
 
