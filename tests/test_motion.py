@@ -259,3 +259,34 @@ def test_a_cruise_keeps_the_limits_and_beats_the_cubic_on_a_long_move():
     assert sum(s.duration for s in cruise) < 0.85 * cubic.duration
     short = cruise_segments(start, start + np.array([0.01, 0.0]), LIMITS)
     assert len(short) == 2 and all(LIMITS.segment_ok(s) for s in short)
+
+
+def test_fit_chain_bends_knots_just_enough_to_keep_the_limits():
+    """Quintics through fixed knots can overshoot a speed limit between them (here joint 0, just after its
+    start at the limit): ``fit_chain`` moves the interior knots so every segment keeps the limits,
+    keeps the ends (the start state and the last knot's q and q̇) exactly, leaves a joint that was within its
+    limits untouched, and answers None when no knots can (an end speed beyond the limit)."""
+    from fruitninja.planning.motion import fit_chain
+
+    limits = MotionLimits(q_lower=np.array([-5.0, -5.0]), q_upper=np.array([5.0, 5.0]), v_limit=np.array([2.0, 3.0]),
+                          a_limit=np.array([40.0, 40.0]), tau_limit=np.array([5.0, 5.0]))
+    times = np.linspace(0.0, 0.6, 7)
+    # Joint 0 samples a swing at the speed limit at its start (2 rad/s), with no acceleration given at the knots.
+    states = [ArmState(np.array([0.5 * np.sin(4.0 * t), 0.1 * t]), np.array([2.0 * np.cos(4.0 * t), 0.1]), np.zeros(2))
+              for t in times]
+    durations = np.diff(times)
+    pieces = [Segment.between(a, b, d) for a, b, d in zip(states[:-1], states[1:], durations, strict=True)]
+    assert not all(limits.segment_ok(s) for s in pieces), "the chain as asked leaves the speed limit"
+    fitted = fit_chain(states, durations, limits)
+    assert fitted is not None
+    assert all(limits.segment_ok(s) for s in fitted)
+    assert len(fitted) == len(pieces)
+    np.testing.assert_allclose([s.duration for s in fitted], durations)
+    for name in ("q", "v", "a"):
+        np.testing.assert_array_equal(getattr(fitted[0].start, name), getattr(states[0], name))
+    np.testing.assert_allclose(fitted[-1].end.q, states[-1].q)
+    np.testing.assert_allclose(fitted[-1].end.v, states[-1].v)
+    for segment, piece in zip(fitted, pieces, strict=True):
+        np.testing.assert_array_equal(segment.coefficients[:, 1], piece.coefficients[:, 1]), "joint 1 untouched"
+    too_fast = [*states[:-1], ArmState(states[-1].q, np.array([2.5, 0.1]), np.zeros(2))]
+    assert fit_chain(too_fast, durations, limits) is None

@@ -242,6 +242,87 @@ def test_a_plan_that_asks_to_be_consulted_again_is_replanned_then(ninja):
     assert asked_at[1] == pytest.approx(asked_at[0] + 0.2, abs=scenario.planner.period_s + 1e-9)
 
 
+def test_a_swing_due_before_a_replan_takes_over_runs_until_then(ninja):
+    """A swing committed to start before the next plan may take over (the plan's latency is longer than the
+    camera period) runs until that plan takes over: the new plan was made from the arm's state with that
+    swing under way, so the arm's reference stays continuous in position and velocity across the hand-over.
+    (Dropping the swing as not yet started left the arm at rest while every later plan assumed it moving.)"""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from fruitninja.planning.motion import ArmState, Segment, chain_trajectory
+    from fruitninja.planning.system import SwingPlannerSystem
+    from fruitninja.planning.types import SwingPlan
+    from fruitninja.planning.wave import ChainPlanner
+
+    scenario = oracle_scenario()
+    assert scenario.planner.latency_s > scenario.planner.period_s, "the hand-over this test is about"
+    target = ArmState.at_rest(ninja.home_q + np.array([0.6, 0.3, 0.0, 0.4, 0.0, -0.5, 0.0]))
+    starts = []
+
+    class SweepingAtOnce(ChainPlanner):
+        def plan(self, request):
+            start = ArmState(np.asarray(request.start_q), np.asarray(request.start_v), np.asarray(request.start_a))
+            starts.append((request.earliest_start_s, start))
+            segment = Segment.between(start, target, 0.6)
+            return SwingPlan(solver="stub", fruit_id=request.prediction.fruit_id, success=True, solve_time_s=0.0,
+                             plan_time_s=request.plan_time_s, trajectory=chain_trajectory([segment]),
+                             start_time_s=request.earliest_start_s, end_time_s=request.earliest_start_s + 0.6,
+                             replan_at_s=request.plan_time_s + scenario.planner.period_s)
+
+    system = SwingPlannerSystem(SweepingAtOnce(ninja, scenario.planner, cut_requirements(scenario)), ninja.home_q,
+                                scenario.planner, latest_cut_s=3.7)
+    context = system.CreateDefaultContext()
+    system.GetInputPort("predictions").FixValue(context, AbstractValue.Make([_request(ninja, 0).prediction]))
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.3)
+    assert len(starts) >= 4, "re-planned every frame"
+    assert not starts[1][1].resting, "the second plan starts from the first swing under way"
+    schedule = system.schedule(simulator.get_context())
+    for takes_over_at, start in starts[1:]:
+        before = schedule.reference(takes_over_at - 1e-6)
+        assert np.allclose(before.q, start.q, atol=1e-5) and np.allclose(before.v, start.v, atol=1e-3), \
+            "each plan starts where the reference it takes over from is"
+
+
+def test_the_arm_state_a_plan_starts_from_counts_a_tracking_error_once(ninja):
+    """The planner plans from the arm's state as predicted at the plan's start: the reference then, plus the
+    tracking error measured now carried forward by the controller's error dynamics. When a swing that starts
+    before then was itself planned from the arm's predicted state (it takes the error up at its start), the
+    error is measured against it from then on, not added on top of it a second time."""
+    from fruitninja.planning.motion import Segment, chain_trajectory
+    from fruitninja.planning.system import Schedule, SwingPlannerSystem, propagate_tracking_error
+    from fruitninja.planning.types import SwingPlan
+    from fruitninja.planning.wave import ChainPlanner
+
+    scenario = oracle_scenario()
+    system = SwingPlannerSystem(ChainPlanner(ninja, scenario.planner, cut_requirements(scenario)), ninja.home_q,
+                                scenario.planner, latest_cut_s=3.7)
+    kp, kd = np.asarray(scenario.controller.kp, dtype=float), np.asarray(scenario.controller.kd, dtype=float)
+    offset = np.array([0.4, -0.2, 0.3, 0.5, -0.3, 0.4, 0.2])
+
+    def swing(start_s: float, start: ArmState) -> SwingPlan:
+        segment = Segment.between(start, ArmState.at_rest(ninja.home_q + offset), 0.5)
+        return SwingPlan(solver="stub", fruit_id=0, success=True, solve_time_s=0.0, plan_time_s=0.0,
+                         trajectory=chain_trajectory([segment]), start_time_s=start_s, end_time_s=start_s + 0.5)
+
+    first = swing(0.0, ArmState.at_rest(ninja.home_q))
+    error, rate = np.full(7, 0.02), np.full(7, -0.1)
+    handover_s, start_s = 0.03, 0.05
+    carried = propagate_tracking_error(error, rate, kp, kd, handover_s)
+    at_handover = ArmState(*evaluate_swing(first, ninja.home_q, handover_s))
+    second = swing(handover_s, ArmState(at_handover.q + carried[0], at_handover.v + carried[1], at_handover.a))
+    schedule = Schedule(hold_q=ninja.home_q, swings=(first, second))
+    measured = (schedule.reference(0.0).q + error, schedule.reference(0.0).v + rate)
+    predicted = system._predicted_state(schedule, measured, 0.0, start_s)
+    expected = schedule.reference(start_s)
+    np.testing.assert_allclose(predicted.q, expected.q, atol=1e-9)
+    np.testing.assert_allclose(predicted.v, expected.v, atol=1e-9)
+    alone = system._predicted_state(Schedule(hold_q=ninja.home_q, swings=(first,)), measured, 0.0, start_s)
+    still = propagate_tracking_error(error, rate, kp, kd, start_s)
+    np.testing.assert_allclose(alone.q, ArmState(*evaluate_swing(first, ninja.home_q, start_s)).q + still[0])
+
+
 def test_a_swing_starting_as_the_next_consultation_plans_is_judged_now(ninja):
     """A swing is left pending only when the next consultation can still change it. One that starts just
     as the next consultation's arm state is taken is under way for it (re-targeted, never judged again), so

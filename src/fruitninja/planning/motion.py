@@ -178,6 +178,14 @@ class MotionLimits:
         _, q, v, a = segment.sample()
         return bool(self.kinematics_ok(q, v, a))
 
+    def excess(self, segment: Segment) -> float:
+        """The largest share of its speed or acceleration limit any joint reaches at ``segment``'s sample points
+        (above 1: over the limit); inf when a sample leaves the position limits."""
+        _, q, v, a = segment.sample()
+        if np.any((q < self.q_lower - 1e-9) | (q > self.q_upper + 1e-9)):
+            return float("inf")
+        return float(max(np.max(np.abs(v) / self.v_limit), np.max(np.abs(a) / self.a_limit)))
+
     def torques_ok(self, ninja: NinjaModel, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> bool:
         """True when inverse dynamics of every sample (gravity included) stays within ``tau_limit``."""
         return all(np.all(np.abs(ninja.inverse_dynamics(qi, vi, ai)) <= self.tau_limit)
@@ -421,3 +429,86 @@ def evaluate_swing(swing, hold_q: np.ndarray, t: float) -> tuple[np.ndarray, ...
         return q, np.zeros_like(q), np.zeros_like(q)
     return (trajectory.value(local)[:, 0], trajectory.EvalDerivative(local, 1)[:, 0],
             trajectory.EvalDerivative(local, 2)[:, 0])
+
+
+FIT_SAMPLES_PER_SEGMENT = 8
+"""Points per segment (plus both ends) where ``fit_chain`` bounds the speeds and accelerations; the result is
+checked at ``SAMPLES_PER_SEGMENT`` after, so its bounds keep ``FIT_BOUND_SHARE`` of the limits."""
+
+FIT_BOUND_SHARE = 0.99
+
+FIT_WEIGHTS = (0.02, 0.2, 4.0)
+"""How far (rad, rad/s, rad/s²) a knot of ``fit_chain`` may move from its reference at unit cost."""
+
+
+def _hermite_basis(duration: float, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matrices (count + 1, 6) giving q, q̇, q̈ at ``count`` + 1 evenly spaced points of the quintic over
+    ``duration`` s from its six boundary values (q0, q̇0, q̈0, q1, q̇1, q̈1)."""
+    unit = np.eye(6)
+    coefficients = quintic_coefficients(ArmState(unit[0], unit[1], unit[2]), ArmState(unit[3], unit[4], unit[5]),
+                                        duration)
+    return evaluate_quintic(coefficients, np.linspace(0.0, duration, count + 1))
+
+
+def fit_chain(states: list[ArmState], durations: np.ndarray, limits: MotionLimits,
+              first_limits: MotionLimits | None = None) -> tuple[Segment, ...] | None:
+    """Segments through knots near ``states`` (the first knot's state and the last's q and q̇ exactly) that
+    keep ``limits`` (the first segment ``first_limits``, default the same): the interior knots and the last
+    knot's acceleration move as little as they must (in ``FIT_WEIGHTS`` units). None when no such knots
+    exist. ``durations`` (s) are the segments', one fewer than the states.
+
+    A chain of quintics through fixed states can overshoot a speed limit between its knots; this keeps the
+    chain's shape (the knots it was asked for) where it can, and bends it just enough where it cannot. The
+    joints are independent: each joint that leaves a limit gets one small convex QP, the others keep their
+    knots.
+    """
+    from pydrake.solvers import ClarabelSolver, MathematicalProgram
+
+    first_limits = first_limits or limits
+    pieces = len(durations)
+    free = 3 * (pieces - 1) + 1
+    # Knot k's (q, q̇, q̈) of one joint as an affine function of its free values z: the first knot and the last
+    # knot's q, q̇ are fixed; the interior knots and the last q̈ are free.
+    knot_map = np.zeros((pieces + 1, 3, free))
+    for k in range(1, pieces):
+        knot_map[k, :, 3 * (k - 1):3 * k] = np.eye(3)
+    knot_map[pieces, 2, free - 1] = 1.0
+    knots = np.array([[s.q, s.v, s.a] for s in states])  # (knots, 3, joints)
+    fixed = np.zeros_like(knots)
+    fixed[0], fixed[pieces, :2] = knots[0], knots[pieces, :2]
+    reference = np.concatenate([knots[1:pieces].reshape(-1, knots.shape[2]), knots[pieces, 2:3]])  # (free, joints)
+    rows, lows, highs = [], [], []
+    for i, duration in enumerate(durations):
+        bound = first_limits if i == 0 else limits
+        bq, bv, ba = _hermite_basis(float(duration), FIT_SAMPLES_PER_SEGMENT)
+        piece_map, piece_fixed = knot_map[i:i + 2].reshape(6, free), fixed[i:i + 2].reshape(6, -1)
+        for basis, low, high, share in ((bq, bound.q_lower, bound.q_upper, 1.0),
+                                        (bv, -bound.v_limit, bound.v_limit, FIT_BOUND_SHARE),
+                                        (ba, -bound.a_limit, bound.a_limit, FIT_BOUND_SHARE)):
+            rows.append(basis @ piece_map)
+            offset = basis @ piece_fixed
+            lows.append(share * low - offset)
+            highs.append(share * high - offset)
+    A, lower, upper = np.vstack(rows), np.vstack(lows), np.vstack(highs)  # (rows, free), (rows, joints)
+    # Samples fixed by the ends (the start state, the last knot's q and q̇) are as given, limits or not.
+    moves = np.any(A != 0.0, axis=1)
+    A, lower, upper = A[moves], lower[moves], upper[moves]
+    values = A @ reference
+    weights = np.concatenate([np.tile(1.0 / np.asarray(FIT_WEIGHTS), pieces - 1), [1.0 / FIT_WEIGHTS[2]]])
+    for joint in np.flatnonzero(np.any((values < lower - 1e-12) | (values > upper + 1e-12), axis=0)):
+        prog = MathematicalProgram()
+        z = prog.NewContinuousVariables(free, "knots")
+        prog.AddQuadraticErrorCost(np.diag(weights**2), reference[:, joint], z)
+        prog.AddLinearConstraint(A, lower[:, joint], upper[:, joint], z)
+        result = ClarabelSolver().Solve(prog)
+        if not result.is_success():
+            return None
+        reference[:, joint] = result.GetSolution(z)
+    fitted = [states[0]]
+    for k in range(1, pieces):
+        fitted.append(ArmState(*reference[3 * (k - 1):3 * k]))
+    fitted.append(ArmState(states[-1].q, states[-1].v, reference[free - 1]))
+    segments = tuple(Segment.between(a, b, d) for a, b, d in zip(fitted[:-1], fitted[1:], durations, strict=True))
+    if not first_limits.segment_ok(segments[0]) or not all(limits.segment_ok(s) for s in segments[1:]):
+        return None
+    return segments

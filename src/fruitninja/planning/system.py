@@ -60,6 +60,9 @@ CARRY_ON_TOLERANCE = 2.0
 """A swing in progress carries on when a re-plan gives its next cut up while the fruit is predicted within
 this many of its radii of where that cut aims: the re-plans after it bend the swing onto the fruit."""
 
+HANDOVER_PROBE_S = 1e-9
+"""The swing in force just before another takes over is the one active this long (s) before its start."""
+
 CARRY_ON_COMMITTED_S = 0.3
 """A re-plan that would cut other fruit instead replaces the swing in progress only while the swing's next
 cut is more than this far ahead (s)."""
@@ -245,9 +248,11 @@ class SwingPlannerSystem(CollectableLeafSystem):
             plan.message = (f"the swing in progress carries on to cut fruit {carried_on.fruit_id} at "
                             f"{carried_on.time_s:.3f} s (the re-plan {found}: {plan.message})")
         latency = self._charge_latency(plan)
-        # A new plan replaces any swing that has not started; a swing carrying on keeps its place.
+        # A new plan replaces any swing that has not started by the time it may take over (``start_s``); a swing
+        # due to start before then runs until the new plan takes over, as the state it was planned from has it
+        # (``_predicted_state``). A swing carrying on keeps its place.
         swings = schedule.swings if carried_on is not None else tuple(
-            s for s in schedule.swings if s.start_time_s <= t)
+            s for s in schedule.swings if s.start_time_s < start_s - 1e-9)
         next_id = schedule.next_swing_id
         if plan.trajectory is not None and plan.start_time_s < t + latency - 1e-9:
             plan.success = False
@@ -345,15 +350,28 @@ class SwingPlannerSystem(CollectableLeafSystem):
     def _predicted_state(self, schedule: Schedule, measured: tuple[np.ndarray, np.ndarray] | None, t: float,
                          start_s: float) -> ArmState:
         """The arm's state at ``start_s`` (s): the reference then, plus today's tracking error carried forward
-        by the controller's error dynamics (ë = −kp·e − kd·ė, per joint)."""
-        reference_now = schedule.reference(t)
-        reference = schedule.reference(start_s)
+        by the controller's error dynamics (ë = −kp·e − kd·ė, per joint).
+
+        A swing that starts between now and ``start_s`` was planned from the arm's state at its start, so it
+        takes the error up there: the error carried to that moment is measured against the new swing instead.
+        """
         if measured is None:
-            return reference
+            return schedule.reference(start_s)
+        reference_now = schedule.reference(t)
         error, rate = measured[0] - reference_now.q, measured[1] - reference_now.v
+        now = t
+        for takes_over in sorted({s.start_time_s for s in schedule.swings if t < s.start_time_s <= start_s}):
+            error, rate = propagate_tracking_error(error, rate, self._kp, self._kd, takes_over - now)
+            handing_over = evaluate_swing(schedule.active_swing(takes_over - HANDOVER_PROBE_S), schedule.hold_q,
+                                          takes_over)
+            taking_over = schedule.reference(takes_over)
+            error = handing_over[0] + error - taking_over.q
+            rate = handing_over[1] + rate - taking_over.v
+            now = takes_over
+        reference = schedule.reference(start_s)
         if np.all(np.abs(error) < 1e-3) and np.all(np.abs(rate) < 1e-2):
             return reference
-        error, rate = propagate_tracking_error(error, rate, self._kp, self._kd, start_s - t)
+        error, rate = propagate_tracking_error(error, rate, self._kp, self._kd, start_s - now)
         return ArmState(reference.q + error, reference.v + rate, reference.a - self._kp * error - self._kd * rate)
 
     # --- the paper's planners: one fruit at a time, from rest ---------------------------------------

@@ -54,6 +54,7 @@ from fruitninja.planning.motion import (
     cubic_segment,
     evaluate_quintic,
     evaluate_swing,
+    fit_chain,
     move_to_rest,
     natural_end_acceleration,
     ready_pose,
@@ -99,6 +100,10 @@ RETARGET_SPEED_CAP = 0.97
 
 RETARGET_START_SPEED_CAP = 0.95
 """...and starts from at most this share of them."""
+
+FIT_MAX_EXCESS = 1.15
+"""A bent swing over its speed or acceleration limits by at most this factor has its knots fitted to keep
+them (``motion.fit_chain``); beyond, it is given up (a fit would bend it out of shape, and costs a QP)."""
 
 RETARGET_SPEED_SHARE = 0.95
 RETARGET_ACCELERATION_SCALE = 2.0
@@ -283,7 +288,7 @@ class WavePlanner:
         following = best.steps[len(steps)] if len(steps) < len(best.steps) else None
         segments = list(first.transition.segments)
         start_s = first.transition.start_s
-        if problem.start.resting and first.transition.kind == "fresh":
+        if problem.start.resting and first.transition.kind == "fresh" and not problem.moves_on:
             # The hold before the swing is the arm waiting where it is: the swing starts after it.
             segments = segments[1:] if segments and _is_hold(segments[0]) else segments
             start_s = first.transition.swing_start_s
@@ -422,6 +427,11 @@ class PlanningRound:
                               zeros if request.start_a is None else np.asarray(request.start_a, dtype=float))
         if self.start.resting:
             self.start = ArmState.at_rest(q)
+        # The arm may rest at the start only for a moment of a motion under way (a stop on the way to a dodge
+        # pose): a swing planned from there must hold it there, not leave it to that motion until it starts.
+        previous = request.previous
+        self.moves_on = (previous is not None and previous.trajectory is not None
+                         and previous.start_time_s <= request.earliest_start_s < previous.end_time_s - 1e-9)
         self.now_s = float(request.earliest_start_s)
         self.root = Node(steps=(), cut=frozenset(), state=self.start, time_s=self.now_s, value=0.0)
         self.root_key = ("start", self.now_s, state_key(self.start))
@@ -1046,8 +1056,13 @@ class PlanningRound:
         bent = replace(limits, v_limit=np.maximum(limits.v_limit, RETARGET_SPEED_SHARE * v_max),
                        a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
         first_piece = replace(bent, v_limit=np.minimum(np.maximum(bent.v_limit, 1.1 * np.abs(start.v)), cap))
-        if not first_piece.segment_ok(segments[0]) or not all(bent.segment_ok(s) for s in segments[1:]):
-            return None
+        worst = max([first_piece.excess(segments[0]), *(bent.excess(s) for s in segments[1:])])
+        if worst > 1.0 + 1e-9:
+            # The quintic correction overshoots a limit somewhere: when by a little, bend its knots just enough
+            # that it does not.
+            segments = fit_chain(states, np.diff(times), bent, first_piece) if worst <= FIT_MAX_EXCESS else None
+            if segments is None:
+                return None
         return self._motion("direct", self.now_s, segments, 0, self.now_s)
 
     def _stop(self, node: Node) -> Segment | None:
