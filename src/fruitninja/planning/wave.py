@@ -101,7 +101,7 @@ RETARGET_SPEED_CAP = 0.97
 RETARGET_START_SPEED_CAP = 0.95
 """...and starts from at most this share of them."""
 
-FIT_MAX_EXCESS = 1.15
+FIT_MAX_EXCESS = 1.5
 """A bent swing over its speed or acceleration limits by at most this factor has its knots fitted to keep
 them (``motion.fit_chain``); beyond, it is given up (a fit would bend it out of shape, and costs a QP)."""
 
