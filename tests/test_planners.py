@@ -323,6 +323,37 @@ def test_the_arm_state_a_plan_starts_from_counts_a_tracking_error_once(ninja):
     np.testing.assert_allclose(alone.q, ArmState(*evaluate_swing(first, ninja.home_q, start_s)).q + still[0])
 
 
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_swing_from_a_momentary_rest_holds_the_arm_until_it_starts(ninja, solver):
+    """A motion under way can bring the arm to rest for a moment (a stop on its way to a dodge pose). A swing
+    planned from there that waits before it starts takes the arm over where it rests, at once (``ik`` holds it
+    there, ``kto``'s spline may use the wait): left to the motion under way until the swing starts, the arm
+    would be elsewhere when it does."""
+    from fruitninja.planning.motion import Segment, chain_trajectory
+    from fruitninja.planning.types import SwingPlan
+
+    request = _request(ninja, 0)
+    plan_swing = _planner(ninja, solver)
+    alone = plan_swing(request)
+    assert alone.success and alone.start_time_s > request.earliest_start_s + 0.05, "a swing that waits first"
+    away = ArmState.at_rest(ninja.home_q + np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    stop_at = ArmState.at_rest(ninja.home_q)
+    first = Segment.between(ArmState.at_rest(away.q), stop_at, 0.3)
+    then = Segment.between(stop_at, away, 0.6)
+    start_s = request.earliest_start_s - first.duration
+    moving_on = SwingPlan(solver="stub", fruit_id=-1, success=False, solve_time_s=0.0, plan_time_s=start_s,
+                          trajectory=chain_trajectory([first, then]), start_time_s=start_s,
+                          end_time_s=start_s + first.duration + then.duration, purpose="dodge")
+    plan = plan_swing(dataclasses.replace(request, previous=moving_on))
+    assert plan.success
+    assert plan.start_time_s == pytest.approx(request.earliest_start_s), "it takes over from the momentary rest"
+    q, v, _ = evaluate_swing(plan, ninja.home_q, request.earliest_start_s)
+    np.testing.assert_allclose(q, ninja.home_q, atol=1e-9)
+    np.testing.assert_allclose(v, 0.0, atol=1e-9)
+    np.testing.assert_allclose(evaluate_swing(plan, ninja.home_q, alone.predicted_cut_time_s)[0],
+                               evaluate_swing(alone, ninja.home_q, alone.predicted_cut_time_s)[0], atol=1e-6)
+
+
 def test_a_swing_starting_as_the_next_consultation_plans_is_judged_now(ninja):
     """A swing is left pending only when the next consultation can still change it. One that starts just
     as the next consultation's arm state is taken is under way for it (re-targeted, never judged again), so
