@@ -188,6 +188,8 @@ def _result(fruits, plans, swings, oracle: bool = True, end_s: float = 4.0) -> E
     ("its swing was stopped",
      "its swing (planned at t=0.300 s to cut at 1.200 s) was cut short at t=0.800 s: the plan at t=0.700 s "
      "brought the arm to rest: too little time left"),
+    ("its swing ran past its cut, then was stopped",
+     "its swing (planned at t=0.300 s to cut at 1.200 s) ran, but the blade never touched it"),
     ("its plan failed", "the plan at t=0.300 s failed: out of reach"),
     ("its plan was replaced", "was replaced by another plan before it started"),
     ("still in flight",
@@ -213,6 +215,11 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         own = _plan(0, True)
         stop = _plan(0, False, "too little time left", start=0.8, end=1.4)
         stop.plan_time_s, stop.purpose, stop.trajectory = 0.7, "stop", object()
+        fruit, plans, swings = _fruit(0), [own, stop], [own, stop]
+    elif case == "its swing ran past its cut, then was stopped":
+        own = _plan(0, True)
+        stop = _plan(0, False, "no cut time along its predicted path is within reach", start=1.3, end=1.6)
+        stop.plan_time_s, stop.purpose, stop.trajectory = 1.25, "stop", object()
         fruit, plans, swings = _fruit(0), [own, stop], [own, stop]
     elif case == "its plan failed":
         fruit, plans, swings = _fruit(0), [_plan(0, False, "out of reach")], []

@@ -380,7 +380,9 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
     if ran and cutting:
         swing, last = cutting[-1], ran[-1]
         planned = f"its swing (planned at t={swing.plan_time_s:.3f} s to cut at {swing.predicted_cut_time_s:.3f} s)"
-        if last is not swing and last.plan_time_s > swing.plan_time_s:
+        # Taken over before its cut: cut short. Taken over after it: the swing had run through its cut.
+        if (last is not swing and last.plan_time_s > swing.plan_time_s
+                and last.start_time_s < swing.predicted_cut_time_s):
             what = PURPOSE_WORDS.get(getattr(last, "purpose", ""), "took over")
             return (f"{planned} was cut short at t={last.start_time_s:.3f} s: the plan at t={last.plan_time_s:.3f} s "
                     f"{what}: {last.message}")
