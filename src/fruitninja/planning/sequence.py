@@ -33,10 +33,12 @@ BEAM_WIDTH = 6
 MIN_CUT_GAP_S = 0.06
 """Two cuts of one sequence lie at least this far apart in time (s)."""
 
-MAX_TRANSITION_TRIES = 3
+MAX_TRANSITION_TRIES = 6
 MAX_FIRST_CUT_TRIES = 7
 """Cut times of one fruit tried (each with a feasible cut state) when extending a partial sequence, and
-when it is the first cut."""
+when it is the first cut. A cut after another is often reachable only at a later moment than the fruit's
+best-scoring ones (the arm needs time to get there): 6 instead of 3 tries sliced 1–4 more fruit per 10
+episodes of each wave (oracle, seeds 0–9), 10 no more than 6."""
 
 ALTERNATIVE_GAP_S = 0.25
 ALTERNATIVE_TRIES = 3
