@@ -45,8 +45,9 @@ def test_an_episode_that_stops_when_settled_reports_what_the_whole_duration_does
     assert not whole.settled and whole.sim_time_s == pytest.approx(4.0)
     assert settled.settled and settled.sim_time_s < 3.0
     assert [f.summary() for f in settled.fruits] == [f.summary() for f in whole.fruits]
-    summaries = [{k: v for k, v in p.summary().items() if k != "solve_time_s"} for p in settled.plans]
-    assert summaries == [{k: v for k, v in p.summary().items() if k != "solve_time_s"} for p in whole.plans]
+    wall_clock = {"solve_time_s", "late"}  # a plan's late flag compares its wall-clock solve time with the budget
+    summaries = [{k: v for k, v in p.summary().items() if k not in wall_clock} for p in settled.plans]
+    assert summaries == [{k: v for k, v in p.summary().items() if k not in wall_clock} for p in whole.plans]
     assert settled.limit_violations == whole.limit_violations and settled.within_limits
     assert settled.limit_samples < whole.limit_samples
 

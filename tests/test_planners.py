@@ -473,3 +473,63 @@ def test_a_falling_fruit_after_a_rising_one_is_reached_by_way_of_its_ready_pose(
             q, v, _ = evaluate_swing(plan, ninja.home_q, t)
             assert np.all(q >= ninja.q_lower) and np.all(q <= ninja.q_upper)
             assert np.all(np.abs(v) <= ninja.v_max)
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_the_resting_blade_gets_out_of_the_way_of_falling_pieces(ninja, solver):
+    """The pieces of a fruit just sliced (one path, ``fallen_pieces``) are never cut, only kept clear of by a
+    resting blade: pieces falling onto the blade where it rests make the planner move it out of the way; pieces
+    falling well clear of it leave the arm alone, with no motion planned."""
+    blade_W = ninja.katana_pose(ninja.home_q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
+
+    def pieces(offset_W) -> FruitPrediction:
+        return FruitPrediction(fruit_id=3, reference_time_s=0.0, position_W=blade_W + np.asarray(offset_W),
+                               velocity_W=np.zeros(3), radius_m=0.06, fallen_pieces=True)
+
+    plan_swing = _planner(ninja, solver)
+    onto = pieces([0.0, 0.0, 1.0])
+    request = PlanRequest(prediction=onto, start_q=ninja.home_q, earliest_start_s=0.1, plan_time_s=0.0,
+                          latest_cut_s=3.7, predictions=(onto,))
+    plan = plan_swing(request)
+    assert not plan.success and not plan.cuts, "pieces are never cut"
+    assert plan.purpose == "dodge" and plan.trajectory is not None, plan.message
+    q_end = evaluate_swing(plan, ninja.home_q, plan.end_time_s)[0]
+    assert not np.allclose(q_end, ninja.home_q)
+    clear = pieces([0.0, 1.5, 1.0])
+    plan = plan_swing(dataclasses.replace(request, prediction=clear, predictions=(clear,)))
+    assert not plan.success and plan.trajectory is None and "clear of the falling pieces" in plan.message
+
+
+def test_a_slice_leaves_its_pieces_path_to_the_planner_for_a_while(ninja):
+    """When a fruit in view is sliced, the planner system keeps the path its last plan predicted for it,
+    re-referenced at the slice, as the pieces' path (``fallen_pieces``) for ``PIECES_HORIZON_S``, and the
+    planner plans around it; then it is forgotten."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from fruitninja.planning.system import PIECES_HORIZON_S, SwingPlannerSystem
+    from fruitninja.planning.types import CutEvent
+    from fruitninja.planning.wave import ChainPlanner
+
+    scenario = oracle_scenario()
+    system = SwingPlannerSystem(ChainPlanner(ninja, scenario.planner, cut_requirements(scenario)), ninja.home_q,
+                                scenario.planner, latest_cut_s=3.7)
+    context = system.CreateDefaultContext()
+    fruit = _request(ninja, 0).prediction
+    system.GetInputPort("predictions").FixValue(context, AbstractValue.Make([fruit]))
+    events = system.GetInputPort("cut_events")
+    events.FixValue(context, AbstractValue.Make(()))
+    simulator = Simulator(system, context)
+    simulator.AdvanceTo(0.2)
+    assert not system.schedule(context).fallen_pieces
+    slice_s = 0.2
+    event = CutEvent(fruit_id=fruit.fruit_id, time_s=slice_s, point_W=fruit.position_at(slice_s), blade_speed_mps=2.0,
+                     relative_speed_mps=3.0, edge_angle_deg=10.0, energy_margin_j=1.0, outcome="sliced")
+    events.FixValue(context, AbstractValue.Make((event,)))
+    simulator.AdvanceTo(0.3)
+    (pieces,) = system.schedule(context).fallen_pieces
+    assert pieces.fallen_pieces and pieces.fruit_id == fruit.fruit_id
+    assert pieces.reference_time_s == pytest.approx(slice_s)
+    np.testing.assert_allclose(pieces.position_at(1.0), fruit.position_at(1.0), atol=1e-9)
+    simulator.AdvanceTo(slice_s + PIECES_HORIZON_S + 0.1)
+    assert not system.schedule(context).fallen_pieces

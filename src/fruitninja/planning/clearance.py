@@ -22,6 +22,13 @@ FRUIT_CLEARANCE_M = 0.03
 BOMB_CLEARANCE_M = 0.06
 """… and at least this far (m) from a bomb."""
 
+PIECES_CLEARANCE_M = 0.05
+PIECES_SPREAD_MPS = 0.4
+PIECES_SPREAD_CAP_M = 0.35
+"""A resting blade keeps PIECES_CLEARANCE_M (m) from the path of a sliced fruit's pieces, plus how far they
+have spread from it since (PIECES_SPREAD_MPS per second: half the pieces' separation speed and their spin,
+at most PIECES_SPREAD_CAP_M)."""
+
 TARGET_CLEARANCE_M = 0.015
 TARGET_CLEARANCE_CUTOFF_S = 0.03
 """Before the last TARGET_CLEARANCE_CUTOFF_S (s) of a swing into a fruit, the blade keeps this far (m) from
@@ -123,9 +130,12 @@ class Clearance:
         """The clearance (m) the blade must keep from ``prediction`` at each sample: the object's kind's
         margin plus 2σ of its predicted centre (capped)."""
         base = BOMB_CLEARANCE_M if prediction.is_bomb else FRUIT_CLEARANCE_M
+        if prediction.fallen_pieces:
+            spread = PIECES_SPREAD_MPS * np.maximum(sweep.times - prediction.reference_time_s, 0.0)
+            base = PIECES_CLEARANCE_M + np.minimum(spread, PIECES_SPREAD_CAP_M)
         covariance = prediction.covariance
         if not np.any(covariance):
-            return np.full(len(sweep.times), base)
+            return np.broadcast_to(base, (len(sweep.times),)).astype(float)
         dt = sweep.times - prediction.reference_time_s
         variance = (np.trace(covariance[:3, :3]) + 2.0 * dt * np.trace(covariance[:3, 3:])
                     + dt**2 * np.trace(covariance[3:, 3:]))

@@ -60,6 +60,9 @@ CARRY_ON_TOLERANCE = 2.0
 """A swing in progress carries on when a re-plan gives its next cut up while the fruit is predicted within
 this many of its radii of where that cut aims: the re-plans after it bend the swing onto the fruit."""
 
+PIECES_HORIZON_S = 2.0
+"""The pieces of a sliced fruit are kept clear of by the resting blade for this long (s) after the slice."""
+
 HANDOVER_PROBE_S = 1e-9
 """The swing in force just before another takes over is the one active this long (s) before its start."""
 
@@ -75,7 +78,9 @@ class Schedule:
 
     ``snapshot`` maps each object in view to the prediction the last plan used (kept while newer ones stay
     within ``replan_threshold_m`` of it); ``replan_at_s`` is when the last plan asked to be consulted again
-    (s, inf when not); ``last_attempt`` is the paper planners' per-fruit note of their last plan.
+    (s, inf when not); ``last_attempt`` is the paper planners' per-fruit note of their last plan;
+    ``fallen_pieces`` the paths of the pieces of fruit sliced within ``PIECES_HORIZON_S`` (see
+    ``FruitPrediction.fallen_pieces``).
     """
 
     hold_q: np.ndarray
@@ -86,6 +91,7 @@ class Schedule:
     last_plan_s: float = -float("inf")
     next_swing_id: int = 0
     last_attempt: dict = field(default_factory=dict)
+    fallen_pieces: tuple[FruitPrediction, ...] = ()
 
     def __deepcopy__(self, memo):
         # Immutable by convention: Drake copies abstract state on every update, and sharing is safe.
@@ -208,6 +214,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
         schedule = self.schedule(context)
         objects, cut = self._objects_in_view(context)
         snapshot, changed = self._refresh(schedule, objects, cut, t)
+        fallen, fell = self._fallen_pieces(context, schedule, t)
+        changed = changed or fell
         measured = self._measured_state(context)
         knocked = False
         if measured is not None and t - schedule.last_plan_s >= KNOCK_REPLAN_INTERVAL_S:
@@ -215,10 +223,12 @@ class SwingPlannerSystem(CollectableLeafSystem):
             knocked = bool(np.any(np.abs(measured[0] - reference.q) > KNOCK_POSITION_RAD)
                            or np.any(np.abs(measured[1] - reference.v) > KNOCK_VELOCITY_RADPS))
         due = t >= schedule.replan_at_s
-        if not snapshot or not (changed or knocked or due):
-            if snapshot.keys() != schedule.snapshot.keys() or not snapshot:
-                self._store(state, dataclasses.replace(schedule, snapshot=snapshot,
-                                                       replan_at_s=schedule.replan_at_s if snapshot else np.inf))
+        if not (snapshot or fallen) or not (changed or knocked or due):
+            if (snapshot.keys() != schedule.snapshot.keys() or not snapshot
+                    or len(fallen) != len(schedule.fallen_pieces)):
+                self._store(state, dataclasses.replace(
+                    schedule, snapshot=snapshot, fallen_pieces=fallen,
+                    replan_at_s=schedule.replan_at_s if snapshot or fallen else np.inf))
             return
         latency_guess = self._latency_guess(schedule)
         start_s = t + latency_guess
@@ -228,8 +238,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
         latest = moving if moving is not None and moving.trajectory is not None else None
         previous = schedule.pending_swing(t) or (moving if moving is not None and moving.end_time_s > start_s
                                                  else None)
-        in_view = tuple(snapshot.values())
-        fruit = [o for o in in_view if not o.is_bomb]
+        in_view = (*snapshot.values(), *fallen)
+        fruit = [o for o in in_view if not o.is_bomb and not o.fallen_pieces]
         request = PlanRequest(
             prediction=(fruit or list(in_view))[0], start_q=start.q, start_v=start.v, start_a=start.a,
             earliest_start_s=start_s, plan_time_s=t, latest_cut_s=self._latest_cut_s, predictions=in_view,
@@ -239,6 +249,12 @@ class SwingPlannerSystem(CollectableLeafSystem):
                                                                                 moving.end_time_s)[0],
             previous=previous, ready_cut=None if latest is None else latest.ready_cut)
         plan = self._plan(request)
+        if not fruit and not any(o.is_bomb for o in in_view) and plan.trajectory is None:
+            # Only falling pieces in view, and nothing to do about them: the motion under way carries on, and
+            # the consultation leaves no plan behind.
+            self._store(state, dataclasses.replace(schedule, snapshot=snapshot, fallen_pieces=fallen,
+                                                   replan_at_s=np.inf, last_plan_s=t))
+            return
         carried_on = self._carried_on_cut(plan, previous, snapshot, cut, start_s)
         if carried_on is not None:
             # A re-plan that gives up the swing's next cut would stop (or turn) a swing that most likely
@@ -267,7 +283,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
                 swings = (*swings, plan)
         self._store(state, dataclasses.replace(
             schedule, swings=swings, history=(*schedule.history, plan), snapshot=snapshot, replan_at_s=replan_at,
-            last_plan_s=t, next_swing_id=next_id))
+            last_plan_s=t, next_swing_id=next_id, fallen_pieces=fallen))
 
     @staticmethod
     def _carried_on_cut(plan: SwingPlan, moving: SwingPlan | None, snapshot: dict[int, FruitPrediction],
@@ -302,6 +318,32 @@ class SwingPlannerSystem(CollectableLeafSystem):
             prediction = min(fruit, key=lambda p: float(np.linalg.norm(p.position_at(cut.time_s) - cut.point_W)))
         offset = float(np.linalg.norm(prediction.position_at(cut.time_s) - cut.point_W))
         return cut if offset <= CARRY_ON_TOLERANCE * prediction.radius_m else None
+
+    def _fallen_pieces(self, context: Context, schedule: Schedule,
+                       t: float) -> tuple[tuple[FruitPrediction, ...], bool]:
+        """The paths of the pieces of every fruit sliced within ``PIECES_HORIZON_S``, and whether one was added
+        now: for each slice, the fruit's path as the last plan predicted it (``schedule.snapshot``),
+        re-referenced at the slice."""
+        kept = [p for p in schedule.fallen_pieces if t - p.reference_time_s <= PIECES_HORIZON_S]
+        known = {p.fruit_id for p in kept}
+        events: tuple[CutEvent, ...] = (self._cut_events_port.Eval(context)
+                                         if self._cut_events_port.HasValue(context) else ())
+        added = False
+        for event in events:
+            if event.outcome != "sliced" or t - event.time_s > PIECES_HORIZON_S:
+                continue
+            fruit = next((p for p in schedule.snapshot.values()
+                          if not p.is_bomb and not p.fallen_pieces and p.fruit_id not in known
+                          and _is_sliced(p, event)), None)
+            if fruit is None:
+                continue
+            kept.append(FruitPrediction(
+                fruit_id=fruit.fruit_id, reference_time_s=event.time_s, position_W=fruit.position_at(event.time_s),
+                velocity_W=fruit.velocity_at(event.time_s), radius_m=fruit.radius_m, kind=fruit.kind,
+                fallen_pieces=True))
+            known.add(fruit.fruit_id)
+            added = True
+        return tuple(kept), added
 
     def _store(self, state: State, schedule: Schedule) -> None:
         state.get_mutable_abstract_state(self._schedule_index).set_value(schedule)

@@ -34,6 +34,9 @@ class FruitPrediction:
     is_bomb: bool = False
     # A piece of a fruit already cut (published only when perception is asked to track pieces as fruit).
     piece: bool = False
+    # The pieces of a fruit just sliced, as one path (the fruit's as last predicted, which their centre of mass
+    # roughly keeps): never cut, only kept clear of by a resting blade (the planner system adds these).
+    fallen_pieces: bool = False
 
     def position_at(self, t: float | np.ndarray) -> np.ndarray:
         """Centre position in W (m) at sim time(s) ``t`` (s); shape (3,) or (len(t), 3)."""

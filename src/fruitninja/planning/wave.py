@@ -183,7 +183,7 @@ def prediction_key(prediction: FruitPrediction) -> tuple:
     """Everything a plan reads of a prediction, as a hashable key."""
     return (prediction.fruit_id, float(prediction.reference_time_s), prediction.position_W.tobytes(),
             prediction.velocity_W.tobytes(), np.asarray(prediction.covariance).tobytes(), float(prediction.radius_m),
-            prediction.kind, bool(prediction.is_bomb))
+            prediction.kind, bool(prediction.is_bomb), bool(prediction.fallen_pieces))
 
 
 def state_key(state: ArmState) -> tuple:
@@ -250,6 +250,13 @@ class WavePlanner:
         """
         started = time.perf_counter()
         problem = PlanningRound(self, request)
+        if not problem.fruits and not problem.bombs and self._rests_clear(problem):
+            # Only the pieces of fruit just sliced are in view, and the arm comes to rest clear of them.
+            plan = SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=False, solve_time_s=0.0,
+                             plan_time_s=request.plan_time_s, purpose="",
+                             message="nothing to cut, and the blade rests clear of the falling pieces")
+            plan.solve_time_s = time.perf_counter() - started
+            return plan
         for _ in range(MAX_BUILD_ROUNDS):
             found = search(problem, problem.root, problem.fruits)
             problem.reached = found.reached
@@ -403,6 +410,16 @@ class WavePlanner:
             plan.replan_at_s = problem.consult_for(previous.end_time_s)
         return plan
 
+    def _rests_clear(self, problem: PlanningRound) -> bool:
+        """Whether the arm, left to the motion it is in, comes to rest clear of every object in view."""
+        request = problem.request
+        rest_q = problem.start.q if request.rest_q is None else np.asarray(request.rest_q, dtype=float)
+        previous = request.previous
+        rest_s = max(problem.now_s, previous.end_time_s if previous is not None and previous.trajectory is not None
+                     else problem.now_s)
+        sweep = BladeSweep.resting(self.ninja, rest_q, rest_s)
+        return not any(self.clearance.collides(sweep, o) for o in problem.objects)
+
     def _torque_failure(self, segments: list[Segment]) -> int | None:
         """Index of the first segment whose planned torques exceed the limits (None when all keep them)."""
         for index, segment in enumerate(segments):
@@ -419,7 +436,7 @@ class PlanningRound:
         self.planner = planner
         self.request = request
         self.objects = [o for o in request.objects]
-        self.fruits = [o for o in self.objects if not o.is_bomb]
+        self.fruits = [o for o in self.objects if not o.is_bomb and not o.fallen_pieces]
         self.bombs = {o.fruit_id for o in self.objects if o.is_bomb}
         q = np.asarray(request.start_q, dtype=float)
         zeros = np.zeros_like(q)
@@ -692,8 +709,8 @@ class PlanningRound:
             target = ending.ready_cut.fruit_id
             others = {o.fruit_id for o in self.objects if o.fruit_id != target}
             conflicts = (self._conflicts_of(("ready-move", *key), ending.sweep, ignore)
-                         | self._conflicts_of(("ready-rest", *key), ending.rest, ignore | {target})
-                         | self._conflicts_of(("ready-wait", *key), ending.waiting, ignore | others)
+                         | self._conflicts_of(("ready-rest", *key), ending.rest, ignore | {target}, resting=True)
+                         | self._conflicts_of(("ready-wait", *key), ending.waiting, ignore | others, resting=True)
                          | self._conflicts_of(("ready-swing", *key), ending.swing, ignore | {target}))
             strikes = self.planner.memo.get(("ready-early", *key), lambda e=ending: (
                 self.planner.clearance.strikes_target_early(e.swing, self._by_id[e.ready_cut.fruit_id],
@@ -707,7 +724,7 @@ class PlanningRound:
             if ending is None or id(ending.segments) in self.excluded:
                 continue
             conflicts = (self._conflicts_of(("ending", from_key, index), ending.sweep, ignore)
-                         | self._conflicts_of(("rest", from_key, index), ending.rest, ignore))
+                         | self._conflicts_of(("rest", from_key, index), ending.rest, ignore, resting=True))
             tail = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts, dodges=ending.dodges)
             if not conflicts:
                 return tail
@@ -1188,12 +1205,14 @@ class PlanningRound:
         ``state_s`` (s)."""
         return state_s - (self.request.earliest_start_s - self.request.plan_time_s)
 
-    def _conflicts_of(self, key: tuple, sweep: BladeSweep, ignore: set[int]) -> frozenset[int]:
-        """Ids of the objects (not in ``ignore``) that the blade comes too close to along ``sweep``."""
+    def _conflicts_of(self, key: tuple, sweep: BladeSweep, ignore: set[int], resting: bool = False) -> frozenset[int]:
+        """Ids of the objects (not in ``ignore``) that the blade comes too close to along ``sweep``; the
+        pieces of fruit just sliced only when the blade rests (a swing passes them as it passes its own
+        cut's)."""
         clearance = self.planner.clearance
         found = set()
         for obj in self.objects:
-            if obj.fruit_id in ignore or len(sweep.times) == 0:
+            if obj.fruit_id in ignore or len(sweep.times) == 0 or (obj.fallen_pieces and not resting):
                 continue
             hit = self.planner.memo.get(("clear", key, self._keys[obj.fruit_id]),
                                         lambda o=obj: clearance.collides(sweep, o))
