@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.polynomial import Polynomial
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.trajectories import PiecewisePolynomial
 
 from fruitninja.planning.ninja import NinjaModel
@@ -462,8 +463,6 @@ def fit_chain(states: list[ArmState], durations: np.ndarray, limits: MotionLimit
     joints are independent: each joint that leaves a limit gets one small convex QP, the others keep their
     knots.
     """
-    from pydrake.solvers import ClarabelSolver, MathematicalProgram
-
     first_limits = first_limits or limits
     pieces = len(durations)
     free = 3 * (pieces - 1) + 1
