@@ -279,6 +279,29 @@ def test_bench_perception_quick_writes_fixed_keys(tmp_path):
     assert (tmp_path / "perception_speed.png").stat().st_size > 1000
 
 
+def test_closed_loop_reports_the_cut_point_at_commitment_and_at_the_cut():
+    """The closed loop's commitment figures: the first plan of each swing the arm executed (the commitment),
+    the later ones (re-targets) and the one in force at the cut, each error against the truth of the fruit."""
+    from fruitninja.bench.perception import closed_loop_study
+    from fruitninja.scenario import load_scenario
+
+    base = load_scenario()
+    study = closed_loop_study(base, {"top": base.cameras}, seeds=1, seed=1, solver="kto")
+    rig = study["rigs"]["top"]
+    assert rig["sliced"] == 1 and study["oracle_sliced"] == 1
+    figures = rig["commitment"]
+    plans = figures["per_swing"]
+    swings = {(p["fruit"], p["swing"]) for p in plans}
+    assert figures["swings"] == len(swings) >= 1
+    assert figures["every_plan"]["plans"] == len(plans) == figures["swings"] + figures["re_targets"]["plans"]
+    assert figures["at_the_cut"]["plans"] == len(swings)
+    assert [p["plan_time_s"] for p in plans] == sorted(p["plan_time_s"] for p in plans)
+    first = [p for p in plans if p["first"]]
+    assert figures["median_error_m"] == pytest.approx(float(np.median([p["error_m"] for p in first])))
+    assert all(p["error_m"] >= 0.0 and p["two_sigma_m"] > 0.0 for p in plans)
+    assert rig["render_ms_per_frame"]["top"] > 0.0 and rig["detect_ms_per_frame"]["top"] > 0.0
+
+
 @pytest.mark.parametrize("arguments",
                          [[], ["--out", "x", "--trials", "zero"], ["--out", "x", "--flights", "-1"],
                           ["--out", "x", "--rigs", "top,nowhere"]])

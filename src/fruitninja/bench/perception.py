@@ -406,11 +406,13 @@ def _percentile(values: list[float], q: float) -> float | None:
 
 # -- closed loop ----------------------------------------------------------------------------------------
 def committed_swings(episode, result) -> list[dict]:
-    """Each swing the arm executed in ``episode`` (after ``result = episode.result()``): the error (m) of its
-    predicted cut point against the true centre of the fruit it was for at the predicted cut time, the 2σ (m)
-    it was committed with (the plan's ``cut_point_uncertainty_m`` when it has one, else 2·sqrt of the largest
-    eigenvalue of its prediction's position covariance there) and whether the truth lay in the prediction's
-    95% ellipsoid (None without the prediction)."""
+    """Each plan of a swing the arm executed in ``episode`` (after ``result = episode.result()``), in time
+    order: the error (m) of its predicted cut point against the true centre of the fruit it was for at the
+    predicted cut time, the 2σ (m) it was made with (the plan's ``cut_point_uncertainty_m`` when it has one,
+    else 2·sqrt of the largest eigenvalue of its prediction's position covariance there), whether the truth
+    lay in the prediction's 95% ellipsoid (None without the prediction), and its place in its swing:
+    ``first`` for the plan the motion started on (the commitment), ``last`` for the one in force at the cut
+    (both for a swing never re-targeted)."""
     if episode.planner is None:
         return []
     root = episode.simulator.get_context()
@@ -439,12 +441,25 @@ def committed_swings(episode, result) -> list[dict]:
         two_sigma = (float(declared) if declared is not None and np.isfinite(declared) else
                      2.0 * float(np.sqrt(np.linalg.eigvalsh(covariance)[-1])) if covariance is not None else None)
         swings.append({
-            "fruit": swing.target_fruit_id, "plan_time_s": swing.plan_time_s, "cut_time_s": t_cut,
+            "fruit": swing.target_fruit_id, "swing": swing.swing_id, "plan_time_s": swing.plan_time_s,
+            "cut_time_s": t_cut, "commit": swing.commit,
             "sliced": fruit.sliced, "error_m": float(np.linalg.norm(error)), "two_sigma_m": two_sigma,
             "two_sigma_from_plan": declared is not None,
             "within_95_ellipsoid": None if covariance is None else bool(
                 error @ np.linalg.solve(covariance, error) <= CHI2_3_95)})
+    for plan in swings:
+        same = [other for other in swings if other["swing"] == plan["swing"] and other["fruit"] == plan["fruit"]]
+        plan["first"], plan["last"] = plan is same[0], plan is same[-1]
     return swings
+
+
+def _error_figures(swings: list[dict]) -> dict:
+    """Median and p95 error (m), median 2σ (m) and the share of errors within it, over ``swings``."""
+    errors = [s["error_m"] for s in swings]
+    with_sigma = [s for s in swings if s["two_sigma_m"] is not None]
+    return {"plans": len(swings), "median_error_m": _percentile(errors, 50), "p95_error_m": _percentile(errors, 95),
+            "median_two_sigma_m": _percentile([s["two_sigma_m"] for s in with_sigma], 50),
+            "within_two_sigma": _mean([s["error_m"] <= s["two_sigma_m"] for s in with_sigma])}
 
 
 def _episode(scenario: Scenario):
@@ -475,19 +490,19 @@ def closed_loop_study(base: Scenario, rigs: dict[str, list[CameraConfig]], seeds
             speeds.append(result.sim_time_s / result.wall_time_s)
             cpu_speeds.append(result.sim_time_s / cpu_s)
             swings.extend(committed_swings(episode, result))
-            costs.append(result.extra.get("perception", {}).get("cameras", {}))
+            costs.append(result.extra.get("sim_speed", {}).get("cameras", {}))
             if progress is not None:
                 progress.update(1)
-        errors = [s["error_m"] for s in swings]
         with_sigma = [s for s in swings if s["two_sigma_m"] is not None]
         ellipsoid = [s["within_95_ellipsoid"] for s in swings if s["within_95_ellipsoid"] is not None]
         results["rigs"][rig] = {
             "cameras": [c.name for c in cameras], "fruit": seeds * base.fruit.count, "sliced": int(sum(sliced)),
             "commitment": {
-                "swings": len(swings), "median_error_m": _percentile(errors, 50),
-                "p95_error_m": _percentile(errors, 95),
-                "median_two_sigma_m": _percentile([s["two_sigma_m"] for s in with_sigma], 50),
-                "within_two_sigma": _mean([s["error_m"] <= s["two_sigma_m"] for s in with_sigma]),
+                **_error_figures([s for s in swings if s["first"]]),
+                "swings": sum(s["first"] for s in swings),
+                "re_targets": _error_figures([s for s in swings if not s["first"]]),
+                "at_the_cut": _error_figures([s for s in swings if s["last"]]),
+                "every_plan": _error_figures(swings),
                 "within_95_ellipsoid": _mean(ellipsoid),
                 "two_sigma_from_plans": bool(with_sigma) and all(s["two_sigma_from_plan"] for s in with_sigma),
                 "per_swing": swings},
@@ -702,9 +717,13 @@ def _print_summary(document: dict) -> None:
         for rig, r in c["rigs"].items():
             m = r["commitment"]
             click.echo(f"closed loop {rig:9s} ({c['solver']}, {len(c['seeds'])} seeds): sliced {r['sliced']} of "
-                       f"{r['fruit']} (oracle {c['oracle_sliced']}); at commitment median {_mm(m['median_error_m'])}, "
-                       f"p95 {_mm(m['p95_error_m'])}, 2σ {_mm(m['median_two_sigma_m'])}, within 2σ "
-                       f"{_pct(m['within_two_sigma'])}, in the 95% ellipsoid {_pct(m['within_95_ellipsoid'])}; "
+                       f"{r['fruit']} (oracle {c['oracle_sliced']}); cut point at commitment ({m['swings']} swings) "
+                       f"median {_mm(m['median_error_m'])}, p95 {_mm(m['p95_error_m'])}, 2σ "
+                       f"{_mm(m['median_two_sigma_m'])}, within 2σ {_pct(m['within_two_sigma'])}; at the cut "
+                       f"(the last re-target) {_mm(m['at_the_cut']['median_error_m'])} / "
+                       f"{_mm(m['at_the_cut']['p95_error_m'])}, within 2σ {_pct(m['at_the_cut']['within_two_sigma'])}; "
+                       f"every plan {_mm(m['every_plan']['median_error_m'])} / {_mm(m['every_plan']['p95_error_m'])}, "
+                       f"in the 95% ellipsoid {_pct(m['within_95_ellipsoid'])}; "
                        f"{r['sim_speed']['median']:.2f}× real time (median; {r['sim_speed']['cpu_median']:.2f}× "
                        f"per CPU second), render ms per frame "
                        f"{', '.join(f'{n} {v:.2f}' for n, v in r['render_ms_per_frame'].items() if v is not None)}")
