@@ -368,7 +368,50 @@ def test_a_swing_starting_as_the_next_consultation_plans_is_judged_now(ninja):
     pending = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s - 0.01))
     assert pending.success and not pending.commit and pending.purpose == "swing", "still pending: judged later"
     judged = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s))
-    assert judged.purpose == "wait" or judged.commit, (judged.purpose, judged.commit, judged.message)
+    assert judged.purpose in ("wait", "ready") or judged.commit, (judged.purpose, judged.commit, judged.message)
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_an_unsure_swing_that_must_start_now_first_moves_to_its_ready_pose(ninja, solver):
+    """An unsure prediction whose swing from rest would have to start now (waiting would leave the cut out
+    of reach): the arm first moves to the ready pose of a cut of that fruit, where the short swing into it
+    starts, and commits from there, later and surer. A re-plan on the way, the prediction still unsure,
+    carries the move on to the same pose; the system does not keep the swing it replaced."""
+    from fruitninja.planning.system import SwingPlannerSystem
+
+    planner = _planner(ninja, solver)
+    request = _request(ninja, 7)
+    unsure = dataclasses.replace(request.prediction, covariance=np.diag([0.03**2] * 3 + [0.15**2] * 3))
+    later = dataclasses.replace(request, prediction=unsure, predictions=(unsure,),
+                                decide_again_s=request.earliest_start_s + 0.033)
+    pending = planner(later)
+    assert pending.success and not pending.commit, pending.message
+    ready = planner(dataclasses.replace(later, decide_again_s=pending.start_time_s))
+    assert ready.purpose == "ready" and not ready.success and not ready.cuts, (ready.purpose, ready.message)
+    assert ready.ready_cut.fruit_id == 0 and "before committing" in ready.message, ready.message
+    assert np.isfinite(ready.cut_point_uncertainty_m)
+    pose = evaluate_swing(ready, ninja.home_q, ready.end_time_s)[0]
+    assert SwingPlannerSystem._carried_on_cut(ready, pending, {0: unsure}, set(), ready.start_time_s) is None
+
+    t = ready.start_time_s + 0.25
+    q, v, a = evaluate_swing(ready, ninja.home_q, t)
+    on_the_way = planner(dataclasses.replace(
+        later, start_q=q, start_v=v, start_a=a, earliest_start_s=t, plan_time_s=t - 0.05, decide_again_s=t + 0.033,
+        previous=ready, ready_cut=ready.ready_cut))
+    assert on_the_way.purpose == "ready" and not on_the_way.cuts, (on_the_way.purpose, on_the_way.message)
+    assert on_the_way.end_time_s == pytest.approx(ready.end_time_s)
+    np.testing.assert_allclose(evaluate_swing(on_the_way, ninja.home_q, on_the_way.end_time_s)[0], pose, atol=1e-6)
+    np.testing.assert_allclose(evaluate_swing(on_the_way, ninja.home_q, t)[0], q, atol=1e-6)
+
+    # The fruit turns out to fly far from where it was thought to: nothing to cut from the moving arm, and
+    # the move carries on to its pose (clear of the fruit) rather than stopping half-way.
+    away = dataclasses.replace(unsure, position_W=unsure.position_W + np.array([0.0, 4.0, 0.0]))
+    lost = planner(dataclasses.replace(
+        later, prediction=away, predictions=(away,), start_q=q, start_v=v, start_a=a, earliest_start_s=t,
+        plan_time_s=t - 0.05, decide_again_s=t + 0.033, previous=ready, ready_cut=ready.ready_cut))
+    assert not lost.success and lost.trajectory is None, (lost.purpose, lost.message)
+    assert "the move to the ready pose carries on" in lost.message, lost.message
+    assert lost.replan_at_s > t
 
 
 def _beside(ninja, plan, prediction, offset_K: np.ndarray, fruit_id: int) -> FruitPrediction:

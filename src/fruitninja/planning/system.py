@@ -290,7 +290,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
                         cut_ids: set[int], start_s: float):
         """The next cut of the swing ``moving`` (in progress or about to start), when the re-plan ``plan``
         should let that swing carry on: the re-plan does not cut that fruit (it found no way to, or
-        preferred others) and neither dodges nor waits for a surer prediction, and the fruit is still
+        preferred others) and neither dodges, nor waits for a surer prediction, nor readies for that fruit
+        (moves to the ready pose of a cut of it, to commit later), and the fruit is still
         predicted within ``CARRY_ON_TOLERANCE`` of its radius of where that cut aims (None otherwise). A
         swing about to cut (within ``CARRY_ON_COMMITTED_S``) is worth more than a new plan that gives the
         cut up for others; the fruit after it are planned for once it is done.
@@ -310,6 +311,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
             return None
         if cut.fruit_id in cut_ids:
             return None
+        if plan.purpose == "ready" and plan.ready_cut is not None and plan.ready_cut.fruit_id == cut.fruit_id:
+            return None  # the re-plan readies for that very fruit, to commit to its cut surer
         prediction = snapshot.get(cut.fruit_id)
         if prediction is None:
             fruit = [p for p in snapshot.values() if not p.is_bomb]

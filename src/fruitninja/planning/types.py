@@ -189,8 +189,9 @@ class SwingPlan:
     purpose: str = "swing"
     # True when the plan takes over a swing already under way (re-targeting mid-swing).
     retarget: bool = False
-    # Why the swing was committed to now: its cut point is known well enough, or waiting longer would leave
-    # the cut out of reach; "" when it was not judged (no uncertainty, or the swing starts later).
+    # Why the swing was committed to: its cut point is known well enough, or waiting longer would leave the
+    # cut out of reach; "" when it was not judged (a re-target of a swing under way, no uncertainty, or a
+    # swing starting after the next consultation whose cut point is not yet known well enough).
     commit: str = ""
     # Sim time (s) at which the planner asks to be consulted again even if no prediction changes: the end
     # of this swing when more cuts are intended after it, or when a pending swing must be confirmed.

@@ -18,8 +18,9 @@ velocity, acceleration), a plan
 3. turns the first swing of the best sequence into a trajectory: ``ik`` plays its quintic segments one
    after another, ``kto`` optimises one B-spline through the same cut states at their cut times
    (``fruitninja.planning.kto``); both are checked against the torque limits by inverse dynamics;
-4. commits to it when its first cut point is known well enough, or when waiting would leave the cut out of
-   reach; otherwise it waits for a surer prediction.
+4. commits to it when its first cut point is known well enough; otherwise it waits for a surer prediction
+   while a later swing could still reach the cut, and when none could, it first moves the arm to the cut's
+   ready pose where there is time to (committing from there, later and surer), else commits at once.
 
 Later swings of the sequence are planned when the arm gets to them (the planner is asked again; see
 ``SwingPlan.replan_at_s``), so they use the newest predictions; a swing that ends at a ready pose says which
@@ -145,6 +146,12 @@ MEMO_ENTRIES = 4000
 MAX_BUILD_ROUNDS = 3
 """Searches per plan: a first swing that fails the torque check is excluded and the search runs again."""
 
+READY_FIRST_SLACK_S = 0.3
+"""A move to a ready pose is made instead of committing to a swing at the last chance only when the arm
+settles there at least this long (s) before the cut: a prediction that moves on the way there may ask for
+a longer swing from the pose than the one it was chosen for (with 0.25 s, 2 of 100 camera fruit were lost
+so)."""
+
 PENDING_MARGIN_S = 1e-3
 """A swing is left pending for the next consultation only when it starts this long (s) after the arm state
 that consultation plans from."""
@@ -266,6 +273,8 @@ class WavePlanner:
         else:
             plan = self._plan_without_cuts(problem, problem.tail(problem.root),
                                            "every swing found needed more torque than the arm has")
+        if plan.purpose == "stop" and self._on_ready_move(problem) and self._rests_clear(problem):
+            plan = self._keep_moving_to_ready(problem, plan)
         plan.solve_time_s = time.perf_counter() - started
         plan.attempts = problem.attempts
         return plan
@@ -344,22 +353,44 @@ class WavePlanner:
         elif ending is not None and ending.ready_cut is not None:
             plan.replan_at_s = problem.consult_for(ending.settled_s)
             plan.ready_cut = ending.ready_cut
-        return self._judge_commitment(problem, plan, cuts[0])
+        return self._judge_commitment(problem, plan, cuts[0], first.transition)
 
-    def _judge_commitment(self, problem: PlanningRound, plan: SwingPlan, first: Candidate) -> SwingPlan:
+    def _judge_commitment(self, problem: PlanningRound, plan: SwingPlan, first: Candidate,
+                          transition: Transition) -> SwingPlan:
         """Commit now, wait for a surer prediction, or leave the decision for later (a swing that starts
-        after the next consultation is only pending)."""
+        after the next consultation is only pending).
+
+        Where waiting at rest would leave the cut out of reach, the arm first moves to the cut's ready pose
+        (where the short swing into it starts, ``PlanningRound.ready_tail``) when that keeps the cut within
+        reach: the long part of the motion (turning the blade over) is then made before committing, and the
+        swing is committed to later, with a surer prediction. A re-plan made on the way there carries the
+        move on and is pending while its swing from the pose starts after the next consultation.
+        """
         request = problem.request
-        if not problem.start.resting or not np.isfinite(request.decide_again_s):
+        if not np.isfinite(request.decide_again_s):
+            return plan
+        confidence = first.confidence
+        if not problem.start.resting:
+            carry = problem.carry_to_ready(first.fruit) if not confidence.fits else None
+            if carry is not None and carry[1].swing_start_s > request.decide_again_s + PENDING_MARGIN_S:
+                return self._carry_on_to_ready(problem, carry[1], carry[0])
+            previous = request.previous
+            # A swing taken over is re-targeted, not committed to again; from a move without cuts (to a
+            # ready pose, a stop, a dodge) it is a fresh commitment, judged as one from rest is.
+            if transition.kind != "carry" and previous is not None and previous.success:
+                return plan
+            plan.commit = (f"sure enough: {confidence.tightest}" if confidence.fits else
+                           f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}")
             return plan
         # Pending only when the next consultation can still change it: a swing starting when (or just as)
         # that consultation's arm state is taken is already under way for it, so it is judged now.
         if plan.start_time_s > request.decide_again_s + PENDING_MARGIN_S:
-            if not first.confidence.fits:
+            if confidence.fits:  # it runs as it is unless a later plan, made on a moved prediction, replaces it
+                plan.commit = f"sure enough: {confidence.tightest}"
+            else:
                 plan.replan_at_s = min(_finite_or(plan.replan_at_s, np.inf),
                                        plan.start_time_s - problem.replan_lead_s)
             return plan
-        confidence = first.confidence
         if confidence.fits:
             plan.commit = f"sure enough: {confidence.tightest}"
             return plan
@@ -373,8 +404,33 @@ class WavePlanner:
                             f"{confidence.tightest}")
             wait.replan_at_s = request.plan_time_s
             return wait
+        readied = request.ready_cut is not None and request.ready_cut.fruit_id == first.fruit_id
+        if not problem.moves_on and not readied:  # at its ready pose already: the swing is from here
+            ready = problem.ready_tail(problem.root, first.fruit_id)
+            if ready is not None and ready.ready_cut.time_s - ready.settled_s >= READY_FIRST_SLACK_S:
+                move = self._plan_without_cuts(problem, ready, None)
+                move.cut_point_uncertainty_m = confidence.uncertainty_m
+                move.message = (f"moving to a ready pose for fruit {first.fruit_id}'s cut at "
+                                f"{ready.ready_cut.time_s:.3f} s before committing to it: {confidence.tightest}")
+                return move
         plan.commit = f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}"
         return plan
+
+    def _carry_on_to_ready(self, problem: PlanningRound, transition: Transition, first: Candidate) -> SwingPlan:
+        """The move under way to the ready pose of ``first`` carried on (``transition``'s segments up to the
+        pose), without the swing from there: that is decided when the arm is closer to it."""
+        request = problem.request
+        segments = transition.segments
+        # A carry is the rest of the move, a hold at the pose, then the swing: keep what comes before the hold.
+        kept = segments[:next(i for i, segment in enumerate(segments) if _is_hold(segment))]
+        settled_s = transition.start_s + float(sum(s.duration for s in kept))
+        tail = Tail(start_s=transition.start_s, segments=tuple(kept), conflicts=frozenset(),
+                    ready_cut=request.ready_cut, settled_s=settled_s)
+        move = self._plan_without_cuts(problem, tail, None)
+        move.cut_point_uncertainty_m = first.confidence.uncertainty_m
+        move.message = (f"moving on to the ready pose for fruit {first.fruit_id}'s cut at "
+                        f"{request.ready_cut.time_s:.3f} s: {first.confidence.tightest}")
+        return move
 
     def _plan_without_cuts(self, problem: PlanningRound, ending: Tail | None, reason: str | None) -> SwingPlan:
         """A plan that cuts nothing: the reasons, and the motion that stops the arm or dodges, if any."""
@@ -408,6 +464,26 @@ class WavePlanner:
             # Nothing to cut from the arm as it moves: ask again when the swing under way has come to rest,
             # where a swing from rest may reach what is still in view (nothing else need change meanwhile).
             plan.replan_at_s = problem.consult_for(previous.end_time_s)
+        return plan
+
+    @staticmethod
+    def _on_ready_move(problem: PlanningRound) -> bool:
+        """Whether the arm is on its way to a ready pose (the motion under way is a move to one)."""
+        previous = problem.request.previous
+        return (not problem.start.resting and previous is not None and previous.purpose == "ready"
+                and previous.trajectory is not None and previous.end_time_s > problem.now_s)
+
+    def _keep_moving_to_ready(self, problem: PlanningRound, stop: SwingPlan) -> SwingPlan:
+        """Instead of ``stop`` (nothing found to cut from the arm as it moves), the move under way to a ready
+        pose carries on, its pose clear of everything in view: from there, when the arm has come to rest, a
+        plan on sharper predictions may reach the fruit it was made for (stopped half-way, the arm is
+        ready for nothing)."""
+        previous = problem.request.previous
+        plan = SwingPlan(solver=self.name, fruit_id=stop.fruit_id, success=False, solve_time_s=0.0,
+                         plan_time_s=problem.request.plan_time_s, skipped=stop.skipped, purpose="",
+                         observed_point_W=stop.observed_point_W,
+                         message=f"the move to the ready pose carries on ({stop.message})")
+        plan.replan_at_s = problem.consult_for(previous.end_time_s)
         return plan
 
     def _rests_clear(self, problem: PlanningRound) -> bool:
@@ -693,20 +769,33 @@ class PlanningRound:
                                              lambda _: cut)
         return candidate if candidate is not None and candidate.confidence.fits else None
 
-    def tail(self, node: Node) -> Tail | None:
-        """The first ending of ``node`` clear of every object it does not cut: when it leaves fruit uncut, a
-        move to a ready pose for one of them (the soonest cut first, see ``_make_ready_endings``); then its
-        follow-through, else a dodge to a safe pose.
+    def carry_to_ready(self, fruit: FruitPrediction) -> tuple[Candidate, Transition] | None:
+        """While the arm moves to the ready pose made for a cut of ``fruit`` (``PlanRequest.ready_cut``): that
+        cut and the transition that carries the move on into it, when it keeps clear of everything (None
+        otherwise)."""
+        ready = self.request.ready_cut
+        if ready is None or ready.fruit_id != fruit.fruit_id or self.start.resting:
+            return None
+        candidate = self._readied(fruit)
+        if candidate is None:
+            return None
+        for transition in self.transitions(self.root, candidate):
+            if transition.kind == "carry" and not transition.conflicts:
+                return candidate, transition
+        return None
 
-        For the empty sequence, the ending with the fewest conflicts when none is clear (the arm must do
-        something); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
-        """
+    def ready_tail(self, node: Node, fruit_id: int | None = None) -> Tail | None:
+        """The first move after ``node`` to a ready pose (for ``fruit_id``, or any fruit ``node`` leaves
+        uncut; the soonest cut first) that keeps the blade clear of every object on the way, at rest there,
+        while it waits and in the swing from there; None when there is none."""
         from_key = self.root_key if not node.steps else node.last.key
         ignore = set(node.cut)
         for ending, key in self._ready_endings(node, from_key):
             if id(ending.segments) in self.excluded:
                 continue
             target = ending.ready_cut.fruit_id
+            if fruit_id is not None and target != fruit_id:
+                continue
             others = {o.fruit_id for o in self.objects if o.fruit_id != target}
             conflicts = (self._conflicts_of(("ready-move", *key), ending.sweep, ignore)
                          | self._conflicts_of(("ready-rest", *key), ending.rest, ignore | {target}, resting=True)
@@ -718,6 +807,21 @@ class PlanningRound:
             if not conflicts and not strikes:
                 return Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
                             ready_cut=ending.ready_cut, settled_s=ending.settled_s)
+        return None
+
+    def tail(self, node: Node) -> Tail | None:
+        """The first ending of ``node`` clear of every object it does not cut: when it leaves fruit uncut, a
+        move to a ready pose for one of them (the soonest cut first, see ``_make_ready_endings``); then its
+        follow-through, else a dodge to a safe pose.
+
+        For the empty sequence, the ending with the fewest conflicts when none is clear (the arm must do
+        something); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
+        """
+        ready = self.ready_tail(node)
+        if ready is not None:
+            return ready
+        from_key = self.root_key if not node.steps else node.last.key
+        ignore = set(node.cut)
         best = None
         for index in range(1 + len(DODGE_POSES)):
             ending = self.planner.memo.get(("ending", from_key, index), lambda i=index: self._make_ending(node, i))
