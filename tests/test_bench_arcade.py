@@ -175,6 +175,8 @@ def test_the_summary_counts_waves_bombs_combos_and_reasons():
      "its swing ran"),
     ("its swing (planned at t=1.000 s to cut at 1.500 s) was cut short at t=1.2 s: the plan at t=1.1 s brought the "
      "arm to rest: stop", None, "its swing was cut short"),
+    ("its swing (planned at t=1.000 s to cut at 1.500 s) was given up at t=1.2 s for piece of fruit 2 (cut at "
+     "0.900 s) (by the plan at t=1.1 s): left uncut", None, "its swing was given up for another fruit"),
     ("never planned for: still in flight when the episode ended at 3.50 s (it reaches the arm at 3.90 s)", None,
      "never planned for: still in flight when the episode ended"),
     ("never planned for: it reaches the arm at 3.20 s, after the last cut an episode allows (3.10 s, to leave "

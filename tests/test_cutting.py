@@ -234,6 +234,24 @@ def test_after_a_cut_the_pieces_pass_the_blade_untouched(ninja):
     assert all(p.collidable for p in rig.pieces())
 
 
+def test_the_pieces_of_a_cut_fruit_pass_through_the_other_fruit_and_each_other(ninja):
+    # Reshaping a piece body drops its collision filters: a piece flying on with the fruit launched beside
+    # it would knock that fruit off the path the camera tracks and the planner swings at.
+    rig = StillBladeRig(ninja, fruit_text="fruit: {count: 2}")
+    start = rig.edge_point_W + rig.edge_W * (rig.radius + 0.01)
+    rig.throw(start, -6.0 * rig.edge_W, 0.08)
+    assert rig.sliced() == {0}
+    scene_graph = rig.dojo.scene_graph
+    inspector = scene_graph.get_query_output_port().Eval(
+        scene_graph.GetMyContextFromRoot(rig.simulator.get_context())).inspector()
+    other = rig.dojo.fruits[1].geometry
+    slots = rig.dojo.piece_slot_geometry
+    in_play = [slots[p.slot] for p in rig.pieces() if p.in_play]
+    assert len(in_play) == 2
+    assert all(inspector.CollisionFiltered(other, slot) for slot in slots)
+    assert all(inspector.CollisionFiltered(a, b) for a in in_play for b in slots if a != b)
+
+
 def test_a_piece_is_cut_a_second_time_and_no_more_than_the_generations_allow(ninja):
     for generations, second in ((2, "sliced"), (1, "bumped")):
         rig = StillBladeRig(ninja, f"cutting: {{max_generations: {generations}}}")

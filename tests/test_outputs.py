@@ -25,7 +25,7 @@ from fruitninja.episode import (
     without_wall_clock,
 )
 from fruitninja.launcher import Launch
-from fruitninja.planning.types import CutEvent, SwingPlan
+from fruitninja.planning.types import CutEvent, SkippedFruit, SwingPlan
 from fruitninja.scenario import load_scenario, scenario_hash
 from tests.conftest import oracle_scenario
 
@@ -190,6 +190,12 @@ def _result(fruits, plans, swings, oracle: bool = True, end_s: float = 4.0) -> E
      "brought the arm to rest: too little time left"),
     ("its swing ran past its cut, then was stopped",
      "its swing (planned at t=0.300 s to cut at 1.200 s) ran, but the blade never touched it"),
+    ("its swing was given up for another fruit",
+     "its swing (planned at t=0.300 s to cut at 1.200 s) was given up at t=0.800 s for fruit 1 (by the plan at "
+     "t=0.700 s): left uncut: no order of swings reaches it as well as fruit 1"),
+    ("its swing was taken over by a dodge",
+     "its swing (planned at t=0.300 s to cut at 1.200 s) was cut short at t=0.800 s: the plan at t=0.700 s "
+     "moved the blade out of the way: fruit 1: too little time left"),
     ("its plan failed", "the plan at t=0.300 s failed: out of reach"),
     ("its plan was replaced", "was replaced by another plan before it started"),
     ("still in flight",
@@ -221,6 +227,16 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         stop = _plan(0, False, "no cut time along its predicted path is within reach", start=1.3, end=1.6)
         stop.plan_time_s, stop.purpose, stop.trajectory = 1.25, "stop", object()
         fruit, plans, swings = _fruit(0), [own, stop], [own, stop]
+    elif case == "its swing was given up for another fruit":
+        own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
+        other.plan_time_s = 0.7
+        other.skipped = [SkippedFruit(fruit_id=0, reason="left uncut: no order of swings reaches it as well as "
+                                      "fruit 1, which are cut instead", target_fruit_id=0)]
+        fruit, plans, swings = _fruit(0), [own, other], [own, other]
+    elif case == "its swing was taken over by a dodge":
+        own, dodge = _plan(0, True), _plan(None, False, "fruit 1: too little time left", start=0.8, end=1.6)
+        dodge.plan_time_s, dodge.purpose, dodge.trajectory = 0.7, "dodge", object()
+        fruit, plans, swings = _fruit(0), [own, dodge], [own, dodge]
     elif case == "its plan failed":
         fruit, plans, swings = _fruit(0), [_plan(0, False, "out of reach")], []
     elif case == "its plan was replaced":

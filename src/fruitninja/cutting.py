@@ -672,7 +672,7 @@ class CutMonitor:
             shown += list(visuals)
             pieces.append(PieceState(target.fruit.fruit_id, piece_id, target.generation + 1, slot, shape,
                                      tuple(g.get_value() for g in visuals), born_s=event.time_s))
-        self._filter_new_pieces(root_context, target.fruit.fruit_id, pieces, slots)
+        self._filter_new_pieces(root_context, slots)
         self.log.set_pieces(root_context, tuple(pieces))
         if self.display is not None:
             self.display.swap(root_context, hidden, shown, event.time_s)
@@ -684,18 +684,17 @@ class CutMonitor:
                        kinetic_energy_after_j=energy_after, impulse_n_s=impulse, plane_offset_m=offset,
                        piece_masses_kg=tuple(float(m) for m in masses))
 
-    def _filter_new_pieces(self, root_context: Context, fruit_id: int, pieces: list[PieceState],
-                           slots: list[int]) -> None:
-        """The blade does not touch new pieces until they are clear of it, and the pieces of one fruit never
-        touch each other (whatever a reused body was excluded from before is allowed again first)."""
+    def _filter_new_pieces(self, root_context: Context, slots: list[int]) -> None:
+        """The new pieces on ``slots`` touch no other object or piece, as every launched object (see
+        ``fruitninja.world.build_dojo``), and the blade not until they are clear of it. ``ChangeShape`` drops a
+        reshaped geometry's filters, so they are declared again: without it, a piece would knock a fruit
+        still in flight off its path (then the camera's track and the swing aimed at it miss)."""
         scene_graph = self.dojo.scene_graph
         manager = scene_graph.collision_filter_manager(scene_graph.GetMyMutableContextFromRoot(root_context))
-        geometry = self.dojo.piece_slot_geometry
-        new = GeometrySet([geometry[slot] for slot in slots])
-        family = GeometrySet([geometry[p.slot] for p in pieces if p.fruit_id == fruit_id and p.in_play])
+        new = GeometrySet([self.dojo.piece_slot_geometry[slot] for slot in slots])
+        objects = GeometrySet([fruit.geometry for fruit in self.dojo.fruits] + list(self.dojo.piece_slot_geometry))
         manager.Apply(CollisionFilterDeclaration()
-                      .AllowBetween(new, GeometrySet(geometry))
-                      .ExcludeWithin(family)
+                      .ExcludeWithin(objects)
                       .ExcludeBetween(GeometrySet(self.dojo.blade_geometry), new))
 
     def _arm_energy(self, q: np.ndarray, v: np.ndarray) -> float:

@@ -386,6 +386,16 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
             what = PURPOSE_WORDS.get(getattr(last, "purpose", ""), "took over")
             return (f"{planned} was cut short at t={last.start_time_s:.3f} s: the plan at t={last.plan_time_s:.3f} s "
                     f"{what}: {last.message}")
+        successor = _taken_over_by(result, swing, fruit.fruit_id)
+        if successor is not None and successor.success and getattr(successor, "purpose", "swing") == "swing":
+            skipped = next((s for s in successor.skipped if s.target_fruit_id == fruit.fruit_id), None)
+            return (f"{planned} was given up at t={successor.start_time_s:.3f} s for "
+                    f"{result.plan_target(successor)} (by the plan at t={successor.plan_time_s:.3f} s)"
+                    + (f": {skipped.reason}" if skipped is not None else ""))
+        if successor is not None:
+            what = PURPOSE_WORDS.get(getattr(successor, "purpose", ""), "took over")
+            return (f"{planned} was cut short at t={successor.start_time_s:.3f} s: the plan at "
+                    f"t={successor.plan_time_s:.3f} s {what}: {successor.message}")
         return f"{planned} ran, but the blade never touched it"
     failed = [p for p in mine if not p.success]
     if failed:
@@ -407,6 +417,19 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
 PURPOSE_WORDS = {"stop": "brought the arm to rest", "dodge": "moved the blade out of the way",
                  "ready": "moved the arm to a ready pose for another fruit", "swing": "swung at something else"}
 """What a plan that took over a swing did, by its ``purpose``."""
+
+
+def _taken_over_by(result: EpisodeResult, swing: SwingPlan, fruit_id: int) -> SwingPlan | None:
+    """The executed swing that took the arm over from ``swing`` before its cut without cutting ``fruit_id``
+    (a swing at other fruit), or None."""
+    index = next((i for i, s in enumerate(result.swings) if s is swing), None)
+    if index is None or index + 1 >= len(result.swings):
+        return None
+    successor = result.swings[index + 1]
+    if (successor.start_time_s >= swing.predicted_cut_time_s
+            or any(cut.target_fruit_id == fruit_id for cut in successor.cuts)):
+        return None
+    return successor
 
 
 def _who_touched(time_s: float, fruit_id: int, result: EpisodeResult) -> str:

@@ -95,6 +95,8 @@ def miss_category(reason: str | None, bumped_by: str | None = None) -> str:
     text = _AT_TIME.sub("", _PARENTHESES.sub("", reason or "no reason given"))
     head, _, rest = text.partition(":")
     head, rest = words_of(head.split(",")[0].strip()), rest.strip()
+    if head.startswith("its swing was given up"):
+        return "its swing was given up for another fruit"
     if head == "never planned for":
         return next((label for start, label in NEVER_PLANNED if rest.startswith(start)),
                     "never planned for: " + words_of(rest.split(",")[0]))
