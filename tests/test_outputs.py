@@ -25,7 +25,7 @@ from fruitninja.episode import (
     without_wall_clock,
 )
 from fruitninja.launcher import Launch
-from fruitninja.planning.types import CutEvent, SkippedFruit, SwingPlan
+from fruitninja.planning.types import CutEvent, PlannedCut, SkippedFruit, SwingPlan
 from fruitninja.scenario import load_scenario, scenario_hash
 from tests.conftest import oracle_scenario
 
@@ -193,6 +193,9 @@ def _result(fruits, plans, swings, oracle: bool = True, end_s: float = 4.0) -> E
     ("its swing was given up for another fruit",
      "its swing (planned at t=0.300 s to cut at 1.200 s) was given up at t=0.800 s for fruit 1 (by the plan at "
      "t=0.700 s): left uncut: no order of swings reaches it as well as fruit 1"),
+    ("its swing was given up, then a plan for it stopped the arm",
+     "its swing (planned at t=0.300 s to cut at 1.200 s) was given up at t=0.800 s for fruit 1 (by the plan at "
+     "t=0.700 s)"),
     ("its swing was taken over by a dodge",
      "its swing (planned at t=0.300 s to cut at 1.200 s) was cut short at t=0.800 s: the plan at t=0.700 s "
      "moved the blade out of the way: fruit 1: too little time left"),
@@ -230,9 +233,20 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
     elif case == "its swing was given up for another fruit":
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
         other.plan_time_s = 0.7
-        other.skipped = [SkippedFruit(fruit_id=0, reason="left uncut: no order of swings reaches it as well as "
-                                      "fruit 1, which are cut instead", target_fruit_id=0)]
+        # The planner names perception's tracks (4 and 5 here); the reason names the launched fruit.
+        other.cuts = [PlannedCut(fruit_id=5, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
+                                 blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
+                                 blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
+                                 fits_tolerance=True, target_fruit_id=1)]
+        other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
+                                      "fruit 5, which are cut instead", target_fruit_id=0)]
         fruit, plans, swings = _fruit(0), [own, other], [own, other]
+    elif case == "its swing was given up, then a plan for it stopped the arm":
+        own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
+        other.plan_time_s = 0.7
+        stop = _plan(0, False, "too little time left", start=1.05, end=1.4)
+        stop.plan_time_s, stop.purpose, stop.trajectory = 1.0, "stop", object()
+        fruit, plans, swings = _fruit(0), [own, other, stop], [own, other, stop]
     elif case == "its swing was taken over by a dodge":
         own, dodge = _plan(0, True), _plan(None, False, "fruit 1: too little time left", start=0.8, end=1.6)
         dodge.plan_time_s, dodge.purpose, dodge.trajectory = 0.7, "dodge", object()

@@ -14,6 +14,7 @@ import dataclasses
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -380,18 +381,17 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
     if ran and cutting:
         swing, last = cutting[-1], ran[-1]
         planned = f"its swing (planned at t={swing.plan_time_s:.3f} s to cut at {swing.predicted_cut_time_s:.3f} s)"
-        # Taken over before its cut: cut short. Taken over after it: the swing had run through its cut.
-        if (last is not swing and last.plan_time_s > swing.plan_time_s
-                and last.start_time_s < swing.predicted_cut_time_s):
-            what = PURPOSE_WORDS.get(getattr(last, "purpose", ""), "took over")
-            return (f"{planned} was cut short at t={last.start_time_s:.3f} s: the plan at t={last.plan_time_s:.3f} s "
-                    f"{what}: {last.message}")
+        # What took the arm over from it first, before its cut: a swing at other fruit (it was given up for
+        # them), or a stop or dodge (cut short). Taken over after its cut, it had run through it.
         successor = _taken_over_by(result, swing, fruit.fruit_id)
         if successor is not None and successor.success and getattr(successor, "purpose", "swing") == "swing":
             skipped = next((s for s in successor.skipped if s.target_fruit_id == fruit.fruit_id), None)
             return (f"{planned} was given up at t={successor.start_time_s:.3f} s for "
                     f"{result.plan_target(successor)} (by the plan at t={successor.plan_time_s:.3f} s)"
-                    + (f": {skipped.reason}" if skipped is not None else ""))
+                    + (f": {_named_by_launch(skipped.reason, successor)}" if skipped is not None else ""))
+        if successor is None and (last is not swing and last.plan_time_s > swing.plan_time_s
+                                  and last.start_time_s < swing.predicted_cut_time_s):
+            successor = last
         if successor is not None:
             what = PURPOSE_WORDS.get(getattr(successor, "purpose", ""), "took over")
             return (f"{planned} was cut short at t={successor.start_time_s:.3f} s: the plan at "
@@ -417,6 +417,19 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
 PURPOSE_WORDS = {"stop": "brought the arm to rest", "dodge": "moved the blade out of the way",
                  "ready": "moved the arm to a ready pose for another fruit", "swing": "swung at something else"}
 """What a plan that took over a swing did, by its ``purpose``."""
+
+
+def _named_by_launch(text: str, plan: SwingPlan) -> str:
+    """``text`` in ``plan``'s words with each "fruit N" naming the launched fruit where the plan knows which
+    one its track N was (the planner numbers perception's tracks)."""
+    launched = {c.fruit_id: c.target_fruit_id for c in plan.cuts} | {s.fruit_id: s.target_fruit_id
+                                                                      for s in plan.skipped}
+
+    def rename(match: re.Match) -> str:
+        target = launched.get(int(match.group(1)))
+        return match.group(0) if target is None else f"fruit {target}"
+
+    return re.sub(r"\bfruit (\d+)", rename, text)
 
 
 def _taken_over_by(result: EpisodeResult, swing: SwingPlan, fruit_id: int) -> SwingPlan | None:
