@@ -685,16 +685,15 @@ class CutMonitor:
                        piece_masses_kg=tuple(float(m) for m in masses))
 
     def _filter_new_pieces(self, root_context: Context, slots: list[int]) -> None:
-        """The new pieces on ``slots`` touch no other object or piece, as every launched object (see
-        ``fruitninja.world.build_dojo``), and the blade not until they are clear of it. ``ChangeShape`` drops a
-        reshaped geometry's filters, so they are declared again: without it, a piece would knock a fruit
-        still in flight off its path (then the camera's track and the swing aimed at it miss)."""
+        """The new pieces on ``slots`` touch no other object or piece (``Dojo.object_geometries``), and the
+        blade not until they are clear of it. ``ChangeShape`` drops a reshaped geometry's filters, so they are
+        declared again: without it, a piece would knock a fruit still in flight off its path (then the
+        camera's track and the swing aimed at it miss)."""
         scene_graph = self.dojo.scene_graph
         manager = scene_graph.collision_filter_manager(scene_graph.GetMyMutableContextFromRoot(root_context))
         new = GeometrySet([self.dojo.piece_slot_geometry[slot] for slot in slots])
-        objects = GeometrySet([fruit.geometry for fruit in self.dojo.fruits] + list(self.dojo.piece_slot_geometry))
         manager.Apply(CollisionFilterDeclaration()
-                      .ExcludeWithin(objects)
+                      .ExcludeWithin(self.dojo.object_geometries())
                       .ExcludeBetween(GeometrySet(self.dojo.blade_geometry), new))
 
     def _arm_energy(self, q: np.ndarray, v: np.ndarray) -> float:

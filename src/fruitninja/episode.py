@@ -433,8 +433,8 @@ def _named_by_launch(text: str, plan: SwingPlan) -> str:
 
 
 def _taken_over_by(result: EpisodeResult, swing: SwingPlan, fruit_id: int) -> SwingPlan | None:
-    """The executed swing that took the arm over from ``swing`` before its cut without cutting ``fruit_id``
-    (a swing at other fruit), or None."""
+    """The executed plan that took the arm over from ``swing`` before its cut without cutting ``fruit_id``
+    (a swing at other fruit, a stop or a dodge), or None."""
     index = next((i for i, s in enumerate(result.swings) if s is swing), None)
     if index is None or index + 1 >= len(result.swings):
         return None

@@ -118,6 +118,12 @@ class Dojo:
         """Map from a whole object's collision geometry to its object."""
         return {fruit.geometry: fruit for fruit in self.fruits}
 
+    def object_geometries(self) -> GeometrySet:
+        """The collision geometry of every launched object and piece body: they pass through each other, as
+        in the game (launched together from nearby points, they would otherwise knock each other off their
+        flights); only the blade touches them."""
+        return GeometrySet([fruit.geometry for fruit in self.fruits] + list(self.piece_slot_geometry))
+
 
 def build_dojo(builder: DiagramBuilder, scenario: Scenario, objects: list[ObjectSpec] | None = None) -> Dojo:
     """Add the dojo plant and scene graph to ``builder``: arm, katana, one body per object and the piece bodies.
@@ -159,13 +165,12 @@ def build_dojo(builder: DiagramBuilder, scenario: Scenario, objects: list[Object
     for fruit_id, (body, spec) in enumerate(zip(bodies, objects, strict=True)):
         (geometry,) = plant.GetCollisionGeometriesForBody(body)
         fruits.append(ObjectBody(fruit_id, spec.color, body, geometry, spec))
-    # Objects and pieces pass through each other, as in the game (launched together from nearby points,
-    # they would otherwise knock each other off their flights); only the blade touches them.
-    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(
-        GeometrySet([fruit.geometry for fruit in fruits] + slot_geometry)))
-    return Dojo(plant=plant, scene_graph=scene_graph, arm=arm, katana=katana, katana_body=katana_body,
+    dojo = Dojo(plant=plant, scene_graph=scene_graph, arm=arm, katana=katana, katana_body=katana_body,
                 blade_geometry=blade_geometry, fruits=fruits, piece_slots=slots,
                 piece_slot_geometry=slot_geometry, limits=limits)
+    scene_graph.collision_filter_manager().Apply(CollisionFilterDeclaration().ExcludeWithin(
+        dojo.object_geometries()))
+    return dojo
 
 
 # --- pieces in a running simulation --------------------------------------------------------------------
