@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fruitninja.planning.clearance import BladeSweep, Clearance
-from fruitninja.planning.commit import cut_confidence
+from fruitninja.planning.commit import CutConfidence, cut_confidence
 from fruitninja.planning.intercept import (
     BLADE_REGION_Y_K,
     EDGE_ANGLE_MARGIN_DEG,
@@ -379,20 +379,19 @@ class WavePlanner:
             # ready pose, a stop, a dodge) it is a fresh commitment, judged as one from rest is.
             if transition.kind != "carry" and previous is not None and previous.success:
                 return plan
-            plan.commit = (f"sure enough: {confidence.tightest}" if confidence.fits else
-                           f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}")
+            plan.commit = _commit_reason(confidence)
             return plan
         # Pending only when the next consultation can still change it: a swing starting when (or just as)
         # that consultation's arm state is taken is already under way for it, so it is judged now.
         if plan.start_time_s > request.decide_again_s + PENDING_MARGIN_S:
             if confidence.fits:  # it runs as it is unless a later plan, made on a moved prediction, replaces it
-                plan.commit = f"sure enough: {confidence.tightest}"
+                plan.commit = _commit_reason(confidence)
             else:
                 plan.replan_at_s = min(_finite_or(plan.replan_at_s, np.inf),
                                        plan.start_time_s - problem.replan_lead_s)
             return plan
         if confidence.fits:
-            plan.commit = f"sure enough: {confidence.tightest}"
+            plan.commit = _commit_reason(confidence)
             return plan
         if problem.reachable_later(first.fruit, request.decide_again_s):
             wait = self._plan_without_cuts(problem, None, None)
@@ -413,7 +412,7 @@ class WavePlanner:
                 move.message = (f"moving to a ready pose for fruit {first.fruit_id}'s cut at "
                                 f"{ready.ready_cut.time_s:.3f} s before committing to it: {confidence.tightest}")
                 return move
-        plan.commit = f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}"
+        plan.commit = _commit_reason(confidence)
         return plan
 
     def _carry_on_to_ready(self, problem: PlanningRound, transition: Transition, first: Candidate) -> SwingPlan:
@@ -1334,6 +1333,14 @@ class ChainPlanner(WavePlanner):
                         cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
         """The segments played one after another (the search checked them; they end where they end)."""
         return chain_trajectory(segments), start_s, start_s + float(sum(s.duration for s in segments)), ""
+
+
+def _commit_reason(confidence: CutConfidence) -> str:
+    """Why a swing is committed to (``SwingPlan.commit``): its cut point is known well enough, or it is the
+    last chance (waiting longer would leave the cut out of reach)."""
+    if confidence.fits:
+        return f"sure enough: {confidence.tightest}"
+    return f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}"
 
 
 def _is_hold(segment: Segment) -> bool:
