@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import warnings
@@ -24,6 +25,7 @@ from fruitninja.envs.command import REFERENCE_LIMIT_MARGIN, JointReference
 from fruitninja.envs.observations import OBJECT_FEATURES, prediction_from_record, prediction_record
 from fruitninja.envs.policies import PlannerPolicy, make_policy
 from fruitninja.envs.rewards import edge_to_path_distance, step_reward
+from fruitninja.envs.vector import available_cpus, make_async_vector_env, pinned_cpus
 from fruitninja.episode import run
 from fruitninja.planning.types import FruitPrediction
 from tests.conftest import oracle_scenario
@@ -229,6 +231,49 @@ def test_async_vector_env_runs_in_several_processes():
         vector.close()
 
 
+class CpuReportingEnv(gym.Env):
+    """A trivial env that remembers the CPUs its process could run on when it was made."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self):
+        self.cpus = sorted(os.sched_getaffinity(0))
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(1, np.float32), 0.0, False, False, {}
+
+
+def test_pinned_cpus_go_round_robin_over_the_cpus_given():
+    assert pinned_cpus(5, cpus=[3, 7]) == [3, 7, 3, 7, 3]
+    assert pinned_cpus(2, cpus=[]) == [None, None]
+    assert pinned_cpus(1) == available_cpus()[:1]
+    with pytest.raises(ValueError, match="num_envs"):
+        pinned_cpus(0)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(available_cpus()) < 2,
+                    reason="needs a platform that pins processes and two CPUs")
+def test_each_vector_sub_env_process_keeps_to_its_own_cpu():
+    cpus = available_cpus()
+    vector = make_async_vector_env(CpuReportingEnv, 2)
+    try:
+        assert [tuple(c) for c in vector.get_attr("cpus")] == [(cpu,) for cpu in cpus[:2]]
+        # Gymnasium makes one env in the main process too, for its spaces: that process stays unpinned.
+        assert available_cpus() == cpus
+    finally:
+        vector.close()
+    unpinned = make_async_vector_env(CpuReportingEnv, 2, pin_cpus=False)
+    try:
+        assert all(tuple(c) == tuple(available_cpus()) for c in unpinned.get_attr("cpus"))
+    finally:
+        unpinned.close()
+
+
 def test_bench_env_reports_slice_rate_and_speed(tmp_path):
     result = CliRunner().invoke(main, ["bench", "env", "--policy", "random", "--episodes", "2", "--oracle",
                                        "--out", str(tmp_path)])
@@ -237,6 +282,15 @@ def test_bench_env_reports_slice_rate_and_speed(tmp_path):
     (run_record,) = json.loads((tmp_path / "env_bench.json").read_text())["runs"]
     assert run_record["episodes"] == 2 and run_record["fruit_launched"] == 2 and run_record["env_steps"] > 0
     assert run_record["real_time_factor"] > 0.0
+
+
+def test_bench_env_runs_a_vector_of_processes_pinned_to_cpus(tmp_path):
+    result = CliRunner().invoke(main, ["bench", "env", "--policy", "zero", "--episodes", "2", "--oracle",
+                                       "--processes", "2", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    (run_record,) = json.loads((tmp_path / "env_bench.json").read_text())["runs"]
+    assert run_record["processes"] == 2 and run_record["episodes"] == 2 and run_record["env_steps"] > 0
+    assert run_record["pinned_cpus"] == pinned_cpus(2)
 
 
 @pytest.mark.parametrize("arguments, field", [

@@ -40,7 +40,7 @@ LAYERS = [
     {"episode", "replay"},
     # The Gymnasium environments: episodes driven by a policy's actions.
     {"envs.config", "envs.command", "envs.observations", "envs.rewards", "envs.replay_camera", "envs.policies",
-     "envs.fruit_ninja", "envs"},
+     "envs.fruit_ninja", "envs.vector", "envs"},
     {"bench.executor", "bench.report", "bench.plots", "bench.perception", "bench.solvers", "bench", "bench.document",
      "bench.html", "bench.maps", "bench.env", "bench.memory", "bench.stats", "bench.study", "bench.sweep",
      "bench.sweep_report", "bench.arcade", "bench.arcade_report"},

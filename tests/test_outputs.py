@@ -200,6 +200,8 @@ def _result(fruits, plans, swings, oracle: bool = True, end_s: float = 4.0) -> E
      "its swing (planned at t=0.300 s to cut at 1.200 s) was cut short at t=0.800 s: the plan at t=0.700 s "
      "moved the blade out of the way: fruit 1: too little time left"),
     ("its plan failed", "the plan at t=0.300 s failed: out of reach"),
+    ("its plan failed for several fruit while another's swing carried on",
+     "the plan at t=0.300 s failed: every swing to it would pass too close to fruit 1"),
     ("its plan was replaced", "was replaced by another plan before it started"),
     ("still in flight",
      "never planned for: still in flight when the episode ended at 4.00 s (it reaches the arm at 4.50 s)"),
@@ -253,6 +255,15 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         fruit, plans, swings = _fruit(0), [own, dodge], [own, dodge]
     elif case == "its plan failed":
         fruit, plans, swings = _fruit(0), [_plan(0, False, "out of reach")], []
+    elif case == "its plan failed for several fruit while another's swing carried on":
+        # The planner names perception's tracks (7 and 8 here); the reason names the launched fruit.
+        failed = _plan(0, False, "the swing in progress carries on to cut fruit 8 at 1.500 s (the re-plan found "
+                       "none: fruit 7: every swing to it would pass too close to fruit 8; fruit 9: too little "
+                       "time left to swing to it)")
+        failed.skipped = [SkippedFruit(fruit_id=7, reason="every swing to it would pass too close to fruit 8",
+                                       target_fruit_id=0),
+                          SkippedFruit(fruit_id=8, reason="too little time left to swing to it", target_fruit_id=1)]
+        fruit, plans, swings = _fruit(0), [failed], []
     elif case == "its plan was replaced":
         fruit, plans, swings = _fruit(0), [_plan(0, True)], []
     elif case == "still in flight":

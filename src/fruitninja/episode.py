@@ -399,7 +399,12 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
         return f"{planned} ran, but the blade never touched it"
     failed = [p for p in mine if not p.success]
     if failed:
-        return f"the plan at t={failed[-1].plan_time_s:.3f} s failed: {failed[-1].message}"
+        last = failed[-1]
+        # A plan that failed for several fruit (or while a swing at another carried on) says why for each in
+        # its message; this fruit's own reason is the one that explains it.
+        own = next((s for s in last.skipped if s.target_fruit_id == fruit.fruit_id), None)
+        why = own.reason if own is not None else last.message
+        return f"the plan at t={last.plan_time_s:.3f} s failed: {_named_by_launch(why, last)}"
     if mine:
         return (f"its swing (planned at t={mine[-1].plan_time_s:.3f} s) was replaced by another plan before "
                 "it started")

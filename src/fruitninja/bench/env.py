@@ -2,7 +2,8 @@
 
 Episode k of a single-process run is ``env.reset(seed=S + k)``: the fruit of ``fruitninja play --seed S+k``.
 With ``--processes P`` (P > 1) the episodes run in a ``gymnasium.vector.AsyncVectorEnv`` of P processes
-(sub-env i first reset with seed S + i, then autoreset from its own generator). The rate is env steps
+(sub-env i first reset with seed S + i, then autoreset from its own generator; each sub-env's process kept to
+one CPU unless ``--no-pin-cpus``, see ``fruitninja.envs.vector``). The rate is env steps
 (transitions, over all sub-envs) per second of wall time spent in ``reset``/``step``, and as a multiple of real
 time (rate × control period); single-process runs also give steps per second of the process's CPU time (what
 a machine shared with other work would give alone). The policy's own time is reported apart. Gymnasium is
@@ -86,18 +87,20 @@ def run_single(make_env, policy_name: str, episodes: int, seed: int) -> dict:
             "env_cpu_time_s": env_cpu_time, "env_steps_per_cpu_s": steps / env_cpu_time if env_cpu_time > 0 else None}
 
 
-def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: int) -> dict:
-    """``episodes`` episodes over an ``AsyncVectorEnv`` of ``processes`` sub-envs; totals and timings."""
+def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: int, pin_cpus: bool = True) -> dict:
+    """``episodes`` episodes over an ``AsyncVectorEnv`` of ``processes`` sub-envs (each kept to one CPU when
+    ``pin_cpus``, see ``fruitninja.envs.vector``); totals and timings."""
     import numpy as np
-    from gymnasium.vector import AsyncVectorEnv
 
     from fruitninja.envs.policies import make_policy
+    from fruitninja.envs.vector import make_async_vector_env, pinned_cpus
 
     probe = make_env()
     policies = [make_policy(policy_name, probe, seed + i) for i in range(processes)]
     period = probe.unwrapped.control_period_s
     probe.close()
-    vector = AsyncVectorEnv([make_env] * processes)
+    # Each batch of observations is read before the next step: no copy of it is needed.
+    vector = make_async_vector_env(make_env, processes, pin_cpus=pin_cpus, copy=False)
     outcomes, returns, steps = [], [], 0
     env_time = policy_time = 0.0
     started = time.perf_counter()
@@ -128,7 +131,8 @@ def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: 
         restarting = done
     vector.close()
     return {**_episode_totals(outcomes, returns), **_rates(steps, env_time, policy_time, period),
-            "processes": processes, "env_cpu_time_s": None, "env_steps_per_cpu_s": None}
+            "processes": processes, "env_cpu_time_s": None, "env_steps_per_cpu_s": None,
+            "pinned_cpus": pinned_cpus(processes) if pin_cpus else [None] * processes}
 
 
 def _sub_info(infos: dict, index: int) -> dict:
@@ -238,13 +242,15 @@ def _parse_processes(text: str) -> list[int]:
 @click.option("--processes", "processes_text", default="1", show_default=True,
               help="Comma-separated process counts, one run each: 1 is the env itself, P > 1 an AsyncVectorEnv of "
                    "P processes (e.g. 1,2 measures the ratio side by side).")
+@click.option("--pin-cpus/--no-pin-cpus", default=True, show_default=True,
+              help="Keep each AsyncVectorEnv process to one CPU (round robin over this process's CPUs).")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False), help=SCENARIO_HELP)
 @click.option("--set", "overrides", multiple=True, metavar="YAML", help=SET_HELP)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Also write OUT/env_bench.json.")
 @click.option("--check", is_flag=True,
               help="Instead: run Gymnasium's check_env on every registered id and observation mode.")
-def command(policy, episodes_text, env_id, seed_text, oracle, observations, processes_text, scenario_file,
-            overrides, out_dir, check) -> None:
+def command(policy, episodes_text, env_id, seed_text, oracle, observations, processes_text, pin_cpus,
+            scenario_file, overrides, out_dir, check) -> None:
     """A baseline policy through the Gymnasium env: slice rate, bumps, bombs, limits, env steps per second.
 
     Prints one row per process count; with --out also writes OUT/env_bench.json. With --check, runs
@@ -305,7 +311,7 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
         if count == 1:
             runs.append(run_single(make_env, policy, episodes, seed))
         else:
-            runs.append(run_vector(make_env, policy, episodes, seed, count))
+            runs.append(run_vector(make_env, policy, episodes, seed, count, pin_cpus))
     click.echo(format_runs(runs, policy))
     if out_dir:
         out = Path(out_dir)
@@ -314,6 +320,6 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
         out.mkdir(parents=True, exist_ok=True)
         document = {"env": env_id, "policy": policy, "seed": seed, "episodes": episodes, "oracle": oracle,
                     "observations": observations, "scenario": scenario_file, "overrides": list(overrides),
-                    "runs": runs}
+                    "pin_cpus": pin_cpus, "runs": runs}
         atomic_write_text(out / "env_bench.json", json.dumps(document, indent=2) + "\n")
         click.echo(f"wrote {out / 'env_bench.json'}")

@@ -6,7 +6,8 @@ Importing this package registers:
 * ``fruitninja/FruitNinjaArcade-v0``: the built-in ``arcade`` scenario, five waves of fruit with bombs among them.
 
 ``gymnasium.make(ID, **kwargs)`` passes ``scenario``, ``overrides`` and any ``EnvConfig`` setting to
-``FruitNinjaEnv``. Baseline policies are in ``fruitninja.envs.policies``.
+``FruitNinjaEnv``. Baseline policies are in ``fruitninja.envs.policies``; ``fruitninja.envs.vector`` makes an
+``AsyncVectorEnv`` whose sub-env processes keep to one CPU each.
 """
 
 from __future__ import annotations
