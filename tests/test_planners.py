@@ -543,6 +543,43 @@ def test_the_resting_blade_gets_out_of_the_way_of_falling_pieces(ninja, solver):
     assert not plan.success and plan.trajectory is None and "clear of the falling pieces" in plan.message
 
 
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
+    """Re-planned at every frame, a dodge would start each time by braking the arm and never get it out of
+    the way: a re-plan that finds nothing to cut leaves the dodge under way to run on while it and the pose
+    it ends at stay clear of everything in view."""
+    blade_W = ninja.katana_pose(ninja.home_q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
+    onto = FruitPrediction(fruit_id=3, reference_time_s=0.0, position_W=blade_W + np.array([0.0, 0.0, 1.0]),
+                           velocity_W=np.zeros(3), radius_m=0.06, fallen_pieces=True)
+    # A bomb far off keeps the planner planning (with only pieces in view it need only check where the arm
+    # comes to rest).
+    bomb = FruitPrediction(fruit_id=4, reference_time_s=0.0, position_W=blade_W + np.array([0.0, 3.0, 1.0]),
+                           velocity_W=np.zeros(3), radius_m=0.06, is_bomb=True)
+    plan_swing = _planner(ninja, solver)
+    request = PlanRequest(prediction=onto, start_q=ninja.home_q, earliest_start_s=0.1, plan_time_s=0.0,
+                          latest_cut_s=3.7, predictions=(onto, bomb))
+    dodge = plan_swing(request)
+    assert dodge.purpose == "dodge" and dodge.trajectory is not None, dodge.message
+    t = dodge.start_time_s + 0.4 * (dodge.end_time_s - dodge.start_time_s)
+    q, v, a = evaluate_swing(dodge, ninja.home_q, t)
+    assert np.any(np.abs(v) > 0.1), "taken while the arm moves"
+    moving = dataclasses.replace(request, start_q=q, start_v=v, start_a=a, earliest_start_s=t, plan_time_s=t - 0.05,
+                                 rest_q=evaluate_swing(dodge, ninja.home_q, dodge.end_time_s)[0])
+    again = plan_swing(dataclasses.replace(moving, previous=dodge))
+    assert again.trajectory is None and again.message.startswith("the dodge under way carries on"), again.message
+    fresh = plan_swing(moving)
+    assert fresh.trajectory is not None, "without a dodge under way, the moving arm is given a motion of its own"
+
+
+def test_the_least_harmful_ending_touches_no_bomb_first():
+    from fruitninja.planning.wave import least_harmful
+
+    assert least_harmful(frozenset({1, 2}), frozenset({7}), bombs={7})
+    assert not least_harmful(frozenset({7}), frozenset({1, 2}), bombs={7})
+    assert least_harmful(frozenset({1}), frozenset({1, 2}), bombs={7})
+    assert not least_harmful(frozenset({1, 2}), frozenset({3, 4}), bombs={7}), "a tie keeps the first"
+
+
 def test_a_slice_leaves_its_pieces_path_to_the_planner_for_a_while(ninja):
     """When a fruit in view is sliced, the planner system keeps the path its last plan predicted for it,
     re-referenced at the slice, as the pieces' path (``fallen_pieces``) for ``PIECES_HORIZON_S``, and the

@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fruitninja.planning.clearance import BladeSweep, Clearance
+from fruitninja.planning.clearance import SAMPLE_SPACING_S, BladeSweep, Clearance
 from fruitninja.planning.commit import CutConfidence, cut_confidence
 from fruitninja.planning.intercept import (
     BLADE_REGION_Y_K,
@@ -124,6 +124,11 @@ DODGE_POSES = (
 """Resting poses tried, in order, when the blade must get out of the way of falling fruit (rad): home, the
 wrist raised (the blade up over the arm's base), and the arm leaning back with the blade upright, clear of
 every flight of the launch distribution."""
+
+LOCAL_DODGES = ((1, -0.5), (1, 0.5), (3, -0.5), (3, 0.5), (0, -0.6), (0, 0.6))
+"""When neither resting nor any of ``DODGE_POSES`` keeps the blade clear: short moves from where the arm comes to
+rest, (joint index, rad), on the shoulder (A2), the elbow (A4) and the base (A1), the joints that move the
+blade furthest soonest (a move to a dodge pose, turning the wrist too, takes up to 1.6 s)."""
 
 REFERENCE_GRID_RAD = 0.1
 """The resting pose cut states are chosen near is rounded to this grid (rad)."""
@@ -275,6 +280,8 @@ class WavePlanner:
                                            "every swing found needed more torque than the arm has")
         if plan.purpose == "stop" and self._on_ready_move(problem) and self._rests_clear(problem):
             plan = self._keep_moving_to_ready(problem, plan)
+        elif not plan.success and plan.purpose in ("stop", "dodge") and self._dodge_stays_clear(problem):
+            plan = self._keep_dodging(problem, plan)
         plan.solve_time_s = time.perf_counter() - started
         plan.attempts = problem.attempts
         return plan
@@ -483,6 +490,32 @@ class WavePlanner:
                          observed_point_W=stop.observed_point_W,
                          message=f"the move to the ready pose carries on ({stop.message})")
         plan.replan_at_s = problem.consult_for(previous.end_time_s)
+        return plan
+
+    def _dodge_stays_clear(self, problem: PlanningRound) -> bool:
+        """Whether the arm is dodging (the motion under way is a dodge) and the rest of that move, and the pose
+        it ends at, keep the blade clear of every object in view."""
+        previous = problem.request.previous
+        if (problem.start.resting or previous is None or previous.purpose != "dodge" or previous.trajectory is None
+                or previous.end_time_s <= problem.now_s):
+            return False
+        duration = previous.end_time_s - previous.start_time_s
+        local = np.append(np.arange(problem.now_s - previous.start_time_s, duration, SAMPLE_SPACING_S), duration)
+        q = np.array([previous.trajectory.value(t)[:, 0] for t in local])
+        rotations, origins = self.ninja.katana_poses(q)
+        moving = BladeSweep(previous.start_time_s + local, rotations, origins)
+        resting = BladeSweep.resting(self.ninja, q[-1], previous.end_time_s)
+        return not any(self.clearance.collides(moving, o) or self.clearance.collides(resting, o)
+                       for o in problem.objects)
+
+    def _keep_dodging(self, problem: PlanningRound, dodge: SwingPlan) -> SwingPlan:
+        """Instead of ``dodge`` (a new stop or dodge: nothing found to cut), the dodge under way carries on,
+        still clear of everything in view. Each new dodge starts by braking the arm: re-planned at every
+        frame, the arm would brake and start again and never get out of the way."""
+        plan = SwingPlan(solver=self.name, fruit_id=dodge.fruit_id, success=False, solve_time_s=0.0,
+                         plan_time_s=problem.request.plan_time_s, skipped=dodge.skipped, purpose="",
+                         observed_point_W=dodge.observed_point_W,
+                         message=f"the dodge under way carries on ({dodge.message})")
         return plan
 
     def _rests_clear(self, problem: PlanningRound) -> bool:
@@ -813,8 +846,8 @@ class PlanningRound:
         move to a ready pose for one of them (the soonest cut first, see ``_make_ready_endings``); then its
         follow-through, else a dodge to a safe pose.
 
-        For the empty sequence, the ending with the fewest conflicts when none is clear (the arm must do
-        something); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
+        For the empty sequence, the least harmful ending when none is clear (the arm must do something: see
+        ``least_harmful``); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
         """
         ready = self.ready_tail(node)
         if ready is not None:
@@ -822,7 +855,7 @@ class PlanningRound:
         from_key = self.root_key if not node.steps else node.last.key
         ignore = set(node.cut)
         best = None
-        for index in range(1 + len(DODGE_POSES)):
+        for index in range(1 + len(DODGE_POSES) + len(LOCAL_DODGES)):
             ending = self.planner.memo.get(("ending", from_key, index), lambda i=index: self._make_ending(node, i))
             if ending is None or id(ending.segments) in self.excluded:
                 continue
@@ -831,7 +864,7 @@ class PlanningRound:
             tail = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts, dodges=ending.dodges)
             if not conflicts:
                 return tail
-            if best is None or len(conflicts) < len(best.conflicts):
+            if best is None or least_harmful(tail.conflicts, best.conflicts, self.bombs):
                 best = tail
         if not node.steps:
             return best
@@ -1213,8 +1246,9 @@ class PlanningRound:
         return _Motion(kind, start_s, segments, stops, swing_start_s, sweep)
 
     def _make_ending(self, node: Node, index: int) -> _Ending | None:
-        """Ending ``index`` of ``node``: 0 rests where the follow-through (or stop) ends, k > 0 then moves to
-        ``DODGE_POSES[k - 1]``; None when that ending is not possible."""
+        """Ending ``index`` of ``node``: 0 rests where the follow-through (or stop) ends, 0 < k ≤ 3 then moves to
+        ``DODGE_POSES[k - 1]``, k > 3 makes the short move ``LOCAL_DODGES[k - 4]``; None when that ending is not
+        possible."""
         planner, limits = self.planner, self.planner.limits
         ninja = planner.ninja
         origin = self.start if not node.steps else node.last.state
@@ -1228,7 +1262,12 @@ class PlanningRound:
         if index == 0:
             return _Ending(start_s, first, BladeSweep.along(ninja, start_s, list(first)),
                            BladeSweep.resting(ninja, rest_q, stop_s), False)
-        pose = DODGE_POSES[index - 1]
+        if index <= len(DODGE_POSES):
+            pose = DODGE_POSES[index - 1]
+        else:
+            joint, offset = LOCAL_DODGES[index - 1 - len(DODGE_POSES)]
+            pose = rest_q.copy()
+            pose[joint] = np.clip(pose[joint] + offset, limits.q_lower[joint], limits.q_upper[joint])
         move = None if np.allclose(pose, rest_q, atol=1e-3) else rest_to_rest_segment(rest_q, pose, limits)
         if move is None:
             return None
@@ -1333,6 +1372,12 @@ class ChainPlanner(WavePlanner):
                         cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
         """The segments played one after another (the search checked them; they end where they end)."""
         return chain_trajectory(segments), start_s, start_s + float(sum(s.duration for s in segments)), ""
+
+
+def least_harmful(conflicts: frozenset[int], than: frozenset[int], bombs: set[int]) -> bool:
+    """Whether an ending that comes too close to the objects ``conflicts`` does less harm than one that comes
+    too close to ``than``: fewer bombs first (touching one ends the round), then fewer objects."""
+    return (len(conflicts & bombs), len(conflicts)) < (len(than & bombs), len(than))
 
 
 def _commit_reason(confidence: CutConfidence) -> str:
