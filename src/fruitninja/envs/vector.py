@@ -3,14 +3,13 @@
 An ``AsyncVectorEnv`` steps its sub-envs in lockstep: every step waits for the slowest. Left to the
 scheduler, the sub-env processes (and the main process that hands out actions) move between cores from one
 step to the next, and each move costs the physics its warm caches. Pinning sub-env i to CPU i (round robin
-over the CPUs this process may use) gave 7–10% more env steps per second with 2 processes on the 2-core
+over the CPUs this process may use) gave 5–9% more env steps per second with 2 processes on the 2-core
 machine (see the README's Gymnasium section); the main process is left free to run wherever a core is idle.
 Where the platform cannot pin (no ``os.sched_setaffinity``, as on macOS) the sub-envs run unpinned.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 from collections.abc import Callable, Sequence
 
@@ -26,16 +25,18 @@ def available_cpus() -> list[int]:
 
 
 class PinnedFactory:
-    """``make_env`` run in a process kept to ``cpu`` (a picklable env factory for ``AsyncVectorEnv``)."""
+    """``make_env`` run in a process kept to ``cpu`` (a picklable env factory for ``AsyncVectorEnv``); never
+    in the process that made the factory."""
 
     def __init__(self, make_env: Callable[[], gymnasium.Env], cpu: int | None):
         self.make_env = make_env
         self.cpu = cpu
+        self.maker_pid = os.getpid()
 
     def __call__(self) -> gymnasium.Env:
         # In the sub-env's own process, before the dojo is built. ``AsyncVectorEnv`` also makes one env in the
-        # main process to read its spaces: that process is never pinned.
-        if self.cpu is not None and hasattr(os, "sched_setaffinity") and multiprocessing.parent_process() is not None:
+        # process that creates it, to read its spaces: that process is left as it was.
+        if self.cpu is not None and hasattr(os, "sched_setaffinity") and os.getpid() != self.maker_pid:
             os.sched_setaffinity(0, {self.cpu})
         return self.make_env()
 

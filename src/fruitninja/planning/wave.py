@@ -484,12 +484,8 @@ class WavePlanner:
         pose carries on, its pose clear of everything in view: from there, when the arm has come to rest, a
         plan on sharper predictions may reach the fruit it was made for (stopped half-way, the arm is
         ready for nothing)."""
-        previous = problem.request.previous
-        plan = SwingPlan(solver=self.name, fruit_id=stop.fruit_id, success=False, solve_time_s=0.0,
-                         plan_time_s=problem.request.plan_time_s, skipped=stop.skipped, purpose="",
-                         observed_point_W=stop.observed_point_W,
-                         message=f"the move to the ready pose carries on ({stop.message})")
-        plan.replan_at_s = problem.consult_for(previous.end_time_s)
+        plan = self._carry_on(problem, stop, f"the move to the ready pose carries on ({stop.message})")
+        plan.replan_at_s = problem.consult_for(problem.request.previous.end_time_s)
         return plan
 
     def _dodge_stays_clear(self, problem: PlanningRound) -> bool:
@@ -512,11 +508,14 @@ class WavePlanner:
         """Instead of ``dodge`` (a new stop or dodge: nothing found to cut), the dodge under way carries on,
         still clear of everything in view. Each new dodge starts by braking the arm: re-planned at every
         frame, the arm would brake and start again and never get out of the way."""
-        plan = SwingPlan(solver=self.name, fruit_id=dodge.fruit_id, success=False, solve_time_s=0.0,
-                         plan_time_s=problem.request.plan_time_s, skipped=dodge.skipped, purpose="",
-                         observed_point_W=dodge.observed_point_W,
-                         message=f"the dodge under way carries on ({dodge.message})")
-        return plan
+        return self._carry_on(problem, dodge, f"the dodge under way carries on ({dodge.message})")
+
+    def _carry_on(self, problem: PlanningRound, replaced: SwingPlan, message: str) -> SwingPlan:
+        """A plan with no motion of its own, in place of ``replaced`` (its reasons kept): the motion under way
+        runs on."""
+        return SwingPlan(solver=self.name, fruit_id=replaced.fruit_id, success=False, solve_time_s=0.0,
+                         plan_time_s=problem.request.plan_time_s, skipped=replaced.skipped, purpose="",
+                         observed_point_W=replaced.observed_point_W, message=message)
 
     def _rests_clear(self, problem: PlanningRound) -> bool:
         """Whether the arm, left to the motion it is in, comes to rest clear of every object in view."""
