@@ -34,8 +34,8 @@ LAYERS = [
     {"perception.camera", "perception.blobs", "perception.detection", "perception.paper_detector",
      "perception.sphere_detector", "perception.detectors", "perception.tracker", "perception.oracle",
      "perception.system", "perception.source", "perception.render"},
-    {"planning.motion", "planning.clearance", "planning.commit", "planning.intercept", "planning.kto",
-     "planning.sequence", "planning.wave", "planning.paper", "planning.registry", "planning.system"},
+    {"planning.motion", "planning.spline_qp", "planning.clearance", "planning.commit", "planning.intercept",
+     "planning.kto", "planning.sequence", "planning.wave", "planning.paper", "planning.registry", "planning.system"},
     {"cutting"},
     {"episode", "replay"},
     # The Gymnasium environments: episodes driven by a policy's actions.

@@ -290,3 +290,25 @@ def test_fit_chain_bends_knots_just_enough_to_keep_the_limits():
         np.testing.assert_array_equal(segment.coefficients[:, 1], piece.coefficients[:, 1]), "joint 1 untouched"
     too_fast = [*states[:-1], ArmState(states[-1].q, np.array([2.5, 0.1]), np.zeros(2))]
     assert fit_chain(too_fast, durations, limits) is None
+
+
+def test_fit_chain_gives_the_same_knots_when_daqp_cannot_tell(monkeypatch):
+    """Where DAQP gives no clear answer, fit_chain solves the same QP with Clarabel: the same knots."""
+    import fruitninja.planning.motion as motion
+
+    limits = MotionLimits(q_lower=np.array([-5.0]), q_upper=np.array([5.0]), v_limit=np.array([2.0]),
+                          a_limit=np.array([40.0]), tau_limit=np.array([5.0]))
+    times = np.linspace(0.0, 0.6, 7)
+    states = [ArmState(np.array([0.5 * np.sin(4.0 * t)]), np.array([2.0 * np.cos(4.0 * t)]), np.zeros(1))
+              for t in times]
+    by_daqp = motion.fit_chain(states, np.diff(times), limits)
+
+    def unanswered(*args, **kwargs):
+        raise motion.QpUnansweredError("iteration limit")
+
+    monkeypatch.setattr(motion, "small_qp", unanswered)
+    by_clarabel = motion.fit_chain(states, np.diff(times), limits)
+    assert by_daqp is not None and by_clarabel is not None
+    for a, b in zip(by_daqp, by_clarabel, strict=True):
+        for name in ("q", "v", "a"):
+            np.testing.assert_allclose(getattr(a.end, name), getattr(b.end, name), rtol=1e-5, atol=1e-5)

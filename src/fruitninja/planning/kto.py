@@ -6,8 +6,9 @@ position r(s_i) = q_i and velocity ṙ(s_i) = T·q̇_i. The start pins the arm's
 acceleration (a re-target continues the motion without a jump); the end is at rest at the pose the search
 found clear. With the duration fixed every constraint is linear in the control points: the speed and
 acceleration limits bound the control points of the spline's derivatives (by the convex-hull property of
-B-splines, the whole curve then keeps them), so with the path-energy cost the problem is a convex QP,
-solved by Clarabel in a few milliseconds (an interior-point method: it takes no initial guess). The
+B-splines, the whole curve then keeps them), so with the path-energy cost the problem is a convex QP. No
+constraint couples two joints, so it is solved joint by joint with an active-set method in well under a
+millisecond (``spline_qp``; Drake's program, solved whole with Clarabel, is its definition and fallback). The
 segment chain the search found (``ik``'s swing) is the fallback: a spline that would pass too close to a
 fruit is pulled towards the chain where it strays, once; if it still fails a check the chain is used and
 the plan says so.
@@ -15,20 +16,14 @@ the plan says so.
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
-from pydrake.planning import KinematicTrajectoryOptimization
-from pydrake.solvers import ClarabelSolver
 from pydrake.trajectories import BsplineTrajectory
 
 from fruitninja.planning.clearance import TARGET_CLEARANCE_CUTOFF_S, TARGET_CLEARANCE_M, BladeSweep
 from fruitninja.planning.motion import ArmState, Segment, chain_trajectory, sample_trajectory
 from fruitninja.planning.sequence import Candidate
+from fruitninja.planning.spline_qp import PathBound, SplineQp
 from fruitninja.planning.wave import PlanningRound, WavePlanner
-
-SPLINE_ORDER = 4
-"""Cubic B-splines: continuous acceleration."""
 
 CONTROL_POINTS_PER_SECOND = 12.0
 """Control points per second of swing (plus two per cut, at least ``MIN_CONTROL_POINTS``)."""
@@ -56,10 +51,6 @@ class KtoPlanner(WavePlanner):
     """Kinematic trajectory optimisation of each swing through its cut states."""
 
     name = "kto"
-
-    def __init__(self, *args, **kwargs):
-        super().__init__(*args, **kwargs)
-        self._solver = ClarabelSolver()
 
     def make_trajectory(self, problem: PlanningRound, start_s: float, segments: list[Segment],
                         cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
@@ -111,47 +102,24 @@ class KtoPlanner(WavePlanner):
         n = self.ninja.num_joints
         count = int(np.clip(np.ceil(CONTROL_POINTS_PER_SECOND * duration) + 2 * len(cuts) + 4,
                             MIN_CONTROL_POINTS, MAX_CONTROL_POINTS))
-        trajopt = KinematicTrajectoryOptimization(n, count, SPLINE_ORDER, duration)
-        prog = trajopt.get_mutable_prog()
-        T = duration
-
-        def normalised(t: float) -> float:
-            return float(np.clip((t - spline_start_s) / T, 0.0, 1.0))
-
-        trajopt.AddDurationConstraint(T, T)
-        trajopt.AddPositionBounds(self.limits.q_lower, self.limits.q_upper)
-        trajopt.AddPathPositionConstraint(first.q, first.q, 0.0)
-        trajopt.AddPathVelocityConstraint(T * first.v, T * first.v, 0.0)
-        trajopt.AddPathAccelerationConstraint(T**2 * first.a, T**2 * first.a, 0.0)
+        bounds = []
         for cut in cuts:
-            trajopt.AddPathPositionConstraint(cut.cut.q, cut.cut.q, normalised(cut.time_s))
-            trajopt.AddPathVelocityConstraint(T * cut.cut.qdot, T * cut.cut.qdot, normalised(cut.time_s))
-        trajopt.AddPathPositionConstraint(rest_q - end_tolerance_rad, rest_q + end_tolerance_rad, 1.0)
-        trajopt.AddPathVelocityConstraint(np.zeros(n), np.zeros(n), 1.0)
-        trajopt.AddPathAccelerationConstraint(np.zeros(n), np.zeros(n), 1.0)
+            local = cut.time_s - spline_start_s
+            bounds += [PathBound.pin(local, 0, cut.cut.q), PathBound.pin(local, 1, cut.cut.qdot)]
+        bounds += [PathBound(duration, 0, rest_q - end_tolerance_rad, rest_q + end_tolerance_rad),
+                   PathBound.pin(duration, 1, np.zeros(n)), PathBound.pin(duration, 2, np.zeros(n))]
         for t in anchors:
             q_chain = chain.value(np.clip(t - chain_start_s, 0.0, chain.end_time()))[:, 0]
-            trajopt.AddPathPositionConstraint(q_chain - ANCHOR_TOLERANCE_RAD, q_chain + ANCHOR_TOLERANCE_RAD,
-                                              normalised(t))
-        # Speed and acceleration limits on the derivative control points (ṙ = T·q̇, r̈ = T²·q̈).
-        flat = trajopt.control_points().reshape(-1)
-        for order, limit in ((1, T * self.limits.v_limit), (2, T**2 * self.limits.a_limit)):
-            D = derivative_matrix(count, order)
-            bound = np.repeat(limit, D.shape[0])
-            prog.AddLinearConstraint(np.kron(np.eye(n), D), -bound, bound, flat)
-        trajopt.AddPathEnergyCost(1.0)
-        result = self._solver.Solve(prog, None, None)
-        if not result.is_success():
-            return None
-        return trajopt.ReconstructTrajectory(result)
+            bounds.append(PathBound(t - spline_start_s, 0, q_chain - ANCHOR_TOLERANCE_RAD,
+                                    q_chain + ANCHOR_TOLERANCE_RAD))
+        return SplineQp(count, duration, first, tuple(bounds), self.limits).solve()
 
     def _too_close(self, problem: PlanningRound, start_s: float, times: np.ndarray, q: np.ndarray,
                    cuts: list[Candidate]) -> np.ndarray:
         """Sim times (s) where the spline's blade comes too close to an object it must keep clear of."""
         picked = slice(None, None, 2)
-        poses = [self.ninja.katana_pose(qi) for qi in q[picked]]
-        sweep = BladeSweep(start_s + times[picked], np.array([X.rotation().matrix() for X in poses]),
-                           np.array([X.translation() for X in poses]))
+        rotations, origins = self.ninja.katana_poses(q[picked])
+        sweep = BladeSweep(start_s + times[picked], rotations, origins)
         cut_time = {cut.fruit_id: cut.time_s for cut in cuts}
         bad = np.zeros(len(sweep.times), dtype=bool)
         for obj in problem.objects:
@@ -162,16 +130,3 @@ class KtoPlanner(WavePlanner):
             else:
                 bad |= gaps < self.clearance.margins(sweep, obj)
         return sweep.times[bad]
-
-
-@functools.cache
-def derivative_matrix(count: int, order: int) -> np.ndarray:
-    """D with D @ c = the control points of the ``order``-th derivative (in s) of the uniform clamped cubic
-    B-spline on [0, 1] with control points c (``count`` of them), as KinematicTrajectoryOptimization uses."""
-    basis = KinematicTrajectoryOptimization(1, count, SPLINE_ORDER).basis()
-    columns = []
-    for j in range(count):
-        unit = [np.array([[1.0 if i == j else 0.0]]) for i in range(count)]
-        derivative = BsplineTrajectory(basis, unit).MakeDerivative(order)
-        columns.append([float(p[0, 0]) for p in derivative.control_points()])
-    return np.array(columns).T

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import daqp
 import numpy as np
 from pydrake.polynomial import Polynomial
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
@@ -407,10 +408,9 @@ def sample_trajectory(trajectory, duration_s: float, per_second: float = TORQUE_
                       least: int = 8) -> tuple[np.ndarray, ...]:
     """Times (s) and q, q̇, q̈ (each (samples, joints)) of a Drake trajectory over [0, ``duration_s``]."""
     times = np.linspace(0.0, duration_s, max(least, int(np.ceil(per_second * duration_s)) + 1))
-    q = np.column_stack([trajectory.value(t) for t in times]).T
-    v = np.column_stack([trajectory.EvalDerivative(t, 1) for t in times]).T
-    a = np.column_stack([trajectory.EvalDerivative(t, 2) for t in times]).T
-    return times, q, v, a
+    velocity = trajectory.MakeDerivative(1)
+    return (times, trajectory.vector_values(times).T, velocity.vector_values(times).T,
+            velocity.MakeDerivative(1).vector_values(times).T)
 
 
 def evaluate_swing(swing, hold_q: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
@@ -430,6 +430,37 @@ def evaluate_swing(swing, hold_q: np.ndarray, t: float) -> tuple[np.ndarray, ...
         return q, np.zeros_like(q), np.zeros_like(q)
     return (trajectory.value(local)[:, 0], trajectory.EvalDerivative(local, 1)[:, 0],
             trajectory.EvalDerivative(local, 2)[:, 0])
+
+
+class QpUnansweredError(RuntimeError):
+    """DAQP gave neither a solution nor proof that there is none (an iteration limit, cycling): the caller
+    solves the same QP another way."""
+
+
+DAQP_OPTIMAL, DAQP_INFEASIBLE, DAQP_EQUALITY = 1, -1, 5
+"""DAQP's exit flags for a solution and for a proof that there is none, and its flag for an equality row."""
+
+
+def small_qp(hessian: np.ndarray, linear: np.ndarray, matrix: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+             equal: np.ndarray | None = None, simple_lower: np.ndarray | None = None,
+             simple_upper: np.ndarray | None = None) -> np.ndarray | None:
+    """argmin ½·xᵀ·hessian·x + linearᵀx subject to lower ≤ matrix·x ≤ upper (rows where ``equal`` holds:
+    equalities) and simple_lower ≤ x ≤ simple_upper (when given), by DAQP, a dual active-set method for small
+    dense strictly convex QPs (tens of variables: tens of µs, where building a Drake program alone takes
+    longer). None when no x keeps the constraints; ``QpUnansweredError`` when DAQP cannot tell."""
+    rows = np.zeros(len(matrix), dtype=np.int32) if equal is None else np.where(equal, DAQP_EQUALITY, 0)
+    if simple_lower is not None:
+        upper = np.concatenate([simple_upper, upper])
+        lower = np.concatenate([simple_lower, lower])
+        rows = np.concatenate([np.zeros(len(simple_lower), dtype=np.int32), rows])
+    x, _, flag, _ = daqp.solve(np.ascontiguousarray(hessian, dtype=float), np.ascontiguousarray(linear, dtype=float),
+                               np.ascontiguousarray(matrix, dtype=float), np.ascontiguousarray(upper, dtype=float),
+                               np.ascontiguousarray(lower, dtype=float), rows.astype(np.int32))
+    if flag == DAQP_INFEASIBLE:
+        return None
+    if flag != DAQP_OPTIMAL:
+        raise QpUnansweredError(f"DAQP exit flag {flag}")
+    return np.asarray(x, dtype=float)
 
 
 FIT_SAMPLES_PER_SEGMENT = 8
@@ -495,14 +526,20 @@ def fit_chain(states: list[ArmState], durations: np.ndarray, limits: MotionLimit
     values = A @ reference
     weights = np.concatenate([np.tile(1.0 / np.asarray(FIT_WEIGHTS), pieces - 1), [1.0 / FIT_WEIGHTS[2]]])
     for joint in np.flatnonzero(np.any((values < lower - 1e-12) | (values > upper + 1e-12), axis=0)):
-        prog = MathematicalProgram()
-        z = prog.NewContinuousVariables(free, "knots")
-        prog.AddQuadraticErrorCost(np.diag(weights**2), reference[:, joint], z)
-        prog.AddLinearConstraint(A, lower[:, joint], upper[:, joint], z)
-        result = ClarabelSolver().Solve(prog)
-        if not result.is_success():
+        # min Σ wᵢ²(zᵢ − refᵢ)² = ½·zᵀ(2W²)z − (2W²·ref)ᵀz + const.
+        try:
+            z = small_qp(np.diag(2.0 * weights**2), -2.0 * weights**2 * reference[:, joint], A,
+                         lower[:, joint], upper[:, joint])
+        except QpUnansweredError:
+            prog = MathematicalProgram()
+            variables = prog.NewContinuousVariables(free, "knots")
+            prog.AddQuadraticErrorCost(np.diag(weights**2), reference[:, joint], variables)
+            prog.AddLinearConstraint(A, lower[:, joint], upper[:, joint], variables)
+            result = ClarabelSolver().Solve(prog)
+            z = result.GetSolution(variables) if result.is_success() else None
+        if z is None:
             return None
-        reference[:, joint] = result.GetSolution(z)
+        reference[:, joint] = z
     fitted = [states[0]]
     for k in range(1, pieces):
         fitted.append(ArmState(*reference[3 * (k - 1):3 * k]))

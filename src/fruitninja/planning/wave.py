@@ -497,7 +497,7 @@ class WavePlanner:
             return False
         duration = previous.end_time_s - previous.start_time_s
         local = np.append(np.arange(problem.now_s - previous.start_time_s, duration, SAMPLE_SPACING_S), duration)
-        q = np.array([previous.trajectory.value(t)[:, 0] for t in local])
+        q = previous.trajectory.vector_values(local).T
         rotations, origins = self.ninja.katana_poses(q)
         moving = BladeSweep(previous.start_time_s + local, rotations, origins)
         resting = BladeSweep.resting(self.ninja, q[-1], previous.end_time_s)
