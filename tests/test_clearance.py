@@ -4,6 +4,8 @@ uncertainty, capped), and the early-strike check of the fruit being cut."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -18,6 +20,7 @@ from fruitninja.planning.clearance import (
     UNCERTAINTY_CAP_M,
     BladeSweep,
     Clearance,
+    Harm,
 )
 from fruitninja.planning.motion import ArmState, Segment
 from fruitninja.planning.types import FruitPrediction
@@ -264,3 +267,21 @@ def test_resting_sweep_holds_the_pose_over_the_horizon(ninja):
     np.testing.assert_allclose(sweep.p_WK, np.broadcast_to(p, (count, 3)), atol=1e-12)
     short = BladeSweep.resting(ninja, q, 0.0, duration_s=0.1)
     np.testing.assert_allclose(short.times, [0.0, 0.02, 0.04, 0.06, 0.08, 0.1])
+
+
+def test_harm_counts_the_bombs_touched_and_how_deep_the_blade_comes_into_a_bombs_margin(ninja, clearance):
+    """Of the objects a motion comes too close to, the bombs it touches (gap ≤ 0) and the deepest it comes into
+    a bomb's margin (margin − gap, to the cm) are counted over every sweep; fruit count only as objects."""
+    half = _half_size(ninja)
+    far = (half[0] + RADIUS + 0.5, 0.0, 0.0)
+    bomb = _prediction(is_bomb=True)
+    fruit = dataclasses.replace(_prediction(), fruit_id=2)
+    near = (0.0, 0.0, half[2] + RADIUS + 0.02)  # a gap of 2 cm: within the bomb's margin, not touching
+    grazing = [_sweep_around(ninja, bomb, [0.0, 0.1], [far, near]), _sweep_around(ninja, bomb, [0.2], [far])]
+    harm = clearance.harm(grazing, [bomb, fruit], frozenset({1, 2}))
+    assert harm == Harm(bombs_touched=0, bombs_too_close=1, bomb_intrusion_m=round(BOMB_CLEARANCE_M - 0.02, 2),
+                        objects_too_close=2)
+    inside = (0.0, 0.0, 0.0)
+    touching = [_sweep_around(ninja, bomb, [0.0], [far]), _sweep_around(ninja, bomb, [0.1], [inside])]
+    assert clearance.harm(touching, [bomb, fruit], frozenset({1})).bombs_touched == 1
+    assert clearance.harm(grazing, [bomb, fruit], frozenset({2})) == Harm(0, 0, 0.0, 1)

@@ -543,16 +543,14 @@ def test_the_resting_blade_gets_out_of_the_way_of_falling_pieces(ninja, solver):
     assert not plan.success and plan.trajectory is None and "clear of the falling pieces" in plan.message
 
 
-@pytest.mark.parametrize("solver", ["ik", "kto"])
-def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
-    """Re-planned at every frame, a dodge would start each time by braking the arm and never get it out of
-    the way: a re-plan that finds nothing to cut leaves the dodge under way to run on while it and the pose
-    it ends at stay clear of everything in view."""
+def _mid_dodge(ninja, solver):
+    """The planner, a request whose only nearby object is a fruit's pieces falling onto the resting blade
+    (a bomb far off keeps the planner planning: with only pieces in view it need only check where the arm
+    comes to rest), the dodge planned for it, and that request made again 40% of the way through the dodge,
+    from the moving arm (without ``previous``)."""
     blade_W = ninja.katana_pose(ninja.home_q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
     onto = FruitPrediction(fruit_id=3, reference_time_s=0.0, position_W=blade_W + np.array([0.0, 0.0, 1.0]),
                            velocity_W=np.zeros(3), radius_m=0.06, fallen_pieces=True)
-    # A bomb far off keeps the planner planning (with only pieces in view it need only check where the arm
-    # comes to rest).
     bomb = FruitPrediction(fruit_id=4, reference_time_s=0.0, position_W=blade_W + np.array([0.0, 3.0, 1.0]),
                            velocity_W=np.zeros(3), radius_m=0.06, is_bomb=True)
     plan_swing = _planner(ninja, solver)
@@ -565,6 +563,15 @@ def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
     assert np.any(np.abs(v) > 0.1), "taken while the arm moves"
     moving = dataclasses.replace(request, start_q=q, start_v=v, start_a=a, earliest_start_s=t, plan_time_s=t - 0.05,
                                  rest_q=evaluate_swing(dodge, ninja.home_q, dodge.end_time_s)[0])
+    return plan_swing, dodge, moving
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
+    """Re-planned at every frame, a dodge would start each time by braking the arm and never get it out of
+    the way: a re-plan that finds nothing to cut leaves the dodge under way to run on while it and the pose
+    it ends at stay clear of everything in view."""
+    plan_swing, dodge, moving = _mid_dodge(ninja, solver)
     again = plan_swing(dataclasses.replace(moving, previous=dodge))
     assert again.trajectory is None and again.message.startswith("the dodge under way carries on"), again.message
     fresh = plan_swing(moving)
@@ -572,12 +579,40 @@ def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
 
 
 def test_the_least_harmful_ending_touches_no_bomb_first():
-    from fruitninja.planning.wave import least_harmful
+    """When no ending is clear the planner takes the least harmful: touching no bomb first, then coming near
+    as few bombs as possible, then the shallowest into a bomb's margin, then near the fewest objects."""
+    from fruitninja.planning.clearance import CLEAR, Harm
 
-    assert least_harmful(frozenset({1, 2}), frozenset({7}), bombs={7})
-    assert not least_harmful(frozenset({7}), frozenset({1, 2}), bombs={7})
-    assert least_harmful(frozenset({1}), frozenset({1, 2}), bombs={7})
-    assert not least_harmful(frozenset({1, 2}), frozenset({3, 4}), bombs={7}), "a tie keeps the first"
+    touches = Harm(bombs_touched=1, bombs_too_close=1, bomb_intrusion_m=0.02, objects_too_close=1)
+    two_bombs = Harm(0, 2, 0.02, 2)
+    deep = Harm(0, 1, 0.12, 1)
+    shallow_among_fruit = Harm(0, 1, 0.03, 4)
+    fruit_only = Harm(0, 0, 0.0, 2)
+    assert CLEAR < fruit_only < shallow_among_fruit < deep < two_bombs < touches
+    assert CLEAR.clear and not fruit_only.clear
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_dodge_under_way_that_is_no_longer_clear_carries_on_unless_a_new_ending_does_less_harm(
+        ninja, solver, monkeypatch):
+    """A bomb seen late lies where the dodge under way ends: a new ending that does less harm (here: one clear
+    of it) replaces the dodge; when every new ending would do more harm, the dodge under way carries on
+    rather than braking the arm to start another."""
+    from fruitninja.planning import wave
+    from fruitninja.planning.clearance import Harm
+
+    plan_swing, dodge, moving = _mid_dodge(ninja, solver)
+    # The bomb's path peaks at the blade where the dodge ends, when it ends.
+    end_blade_W = ninja.katana_pose(moving.rest_q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
+    late = FruitPrediction(fruit_id=5, reference_time_s=dodge.end_time_s, position_W=end_blade_W,
+                           velocity_W=np.zeros(3), radius_m=0.06, is_bomb=True)
+    moving = dataclasses.replace(moving, previous=dodge, predictions=(moving.predictions[0], late))
+    replaced = plan_swing(moving)
+    assert replaced.trajectory is not None and replaced.purpose in ("stop", "dodge"), replaced.message
+    worse = Harm(bombs_touched=2, bombs_too_close=2, bomb_intrusion_m=0.5, objects_too_close=3)
+    monkeypatch.setattr(wave.WavePlanner, "_ending_harm", staticmethod(lambda problem: worse))
+    kept = plan_swing(moving)
+    assert kept.trajectory is None and kept.message.startswith("the dodge under way carries on"), kept.message
 
 
 def test_a_slice_leaves_its_pieces_path_to_the_planner_for_a_while(ninja):

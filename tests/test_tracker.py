@@ -119,6 +119,23 @@ def test_stationary_object_is_not_published():
     assert tracker.predictions() == []
 
 
+def test_a_track_seen_first_far_off_is_published_as_it_comes_near():
+    """Launched far from the camera, an object is seen with centimetres of noise (deep along the viewing ray)
+    and, once near, with millimetres. Its first observations' residuals are as large as their own sigmas:
+    a good flight, published at every frame from its third observation, not held back against the near
+    observations' sigmas."""
+    rng = np.random.default_rng(3)
+    times = np.arange(45) / 30.0
+    truth = _flight(P0, V0, times)
+    sigmas = np.where(times < 0.3, 0.04, 0.003)
+    tracker = BallisticTracker(CONFIG)
+    published = []
+    for t, p, sigma in zip(times, truth, sigmas, strict=True):
+        tracker = tracker.update(t, [_detection(p + rng.normal(0.0, sigma, 3), sigma)])
+        published.append(len(tracker.predictions()))
+    assert published[2:] == [1] * (len(times) - 2)
+
+
 def test_the_tracker_is_an_immutable_value():
     tracker = BallisticTracker(CONFIG)
     after = tracker.update(0.0, [_detection(P0)])
@@ -202,9 +219,10 @@ def test_bombs_are_published_as_bombs():
 
 
 # -- what the blade did ---------------------------------------------------------------------------------
-def _pieces_scene(config: PerceptionConfig) -> tuple[BallisticTracker, float]:
-    """A fruit tracked for 0.5 s, cut at 0.5 s, then seen as two halves moving apart at 0.6 m/s."""
-    tracker = BallisticTracker(config)
+def _pieces_scene(config: PerceptionConfig, kinds=(), others=lambda t: []) -> tuple[BallisticTracker, float]:
+    """A fruit tracked for 0.5 s, cut at 0.5 s, then seen as two halves moving apart at 0.6 m/s, with the
+    detections ``others(t)`` in each frame after the cut."""
+    tracker = BallisticTracker(config, kinds)
     times = np.arange(16) / 30.0
     for t, p in zip(times, _flight(P0, V0, times), strict=True):
         tracker = tracker.update(t, [_detection(p, 0.002)])
@@ -217,7 +235,7 @@ def _pieces_scene(config: PerceptionConfig) -> tuple[BallisticTracker, float]:
         apart = 0.6 * (t - cut_time) + 0.02
         halves = [_detection(path + apart * normal, 0.003, coverage=0.6),
                   _detection(path - apart * normal, 0.003, coverage=0.6)]
-        tracker = tracker.update(t, halves)
+        tracker = tracker.update(t, halves + others(t))
     return tracker, cut_time
 
 
@@ -226,6 +244,35 @@ def test_after_a_cut_the_pieces_are_not_fruit_to_plan_for():
     assert len(tracker.tracks) >= 2  # the halves are tracked...
     assert tracker.predictions() == []  # ...but not published as fruit
     assert all(track.is_piece for track in tracker.tracks)
+
+
+def test_an_object_launched_through_a_cut_fruits_path_is_no_piece_of_it():
+    """A bomb launched after a fruit was cut rises through the space its pieces may be in: born there it is
+    taken for a piece, but once its fit has enough observations it rises faster than the cut path and,
+    traced back, was not at the cut: it is published (a bomb never published is one the planner cannot keep
+    clear of). The halves of the cut fruit, beside it, stay pieces."""
+    kinds = (KindModel("paper", RADIUS), KindModel("bomb", 0.07, is_bomb=True))
+    # Rising at 9 m/s 0.2 s after the cut, 0.3 m below the point the fruit's pieces have reached (the fruit's
+    # path rises at 5.6 m/s at the cut); hidden until then (under the arm, say), it is first seen within the
+    # pieces' reach.
+    crossing_s, crossing_v = 0.7, np.array([0.0, 0.0, 9.0])
+    crossing_p = _flight(P0, V0, np.array([crossing_s]))[0] + [0.0, 0.0, -0.3]
+
+    def bomb(t: float) -> list:
+        if t < crossing_s - 0.02:
+            return []
+        return [isotropic_detection(_flight(crossing_p, crossing_v, np.array([t - crossing_s]))[0], 0.003,
+                                    kind="bomb", is_bomb=True, radius_m=0.07, kind_confidence=1.0)]
+
+    tracker, _ = _pieces_scene(CONFIG, kinds, bomb)
+    (bomb_track,) = [track for track in tracker.tracks if track.fit.is_bomb]
+    assert bomb_track.observations[0].time_s < crossing_s + 0.02, "seen from where it crosses the pieces' reach"
+    born = [track for track in tracker.tracks if track.track_id != 0]
+    assert len(born) == 3
+    (published,) = tracker.predictions()
+    assert published.is_bomb
+    np.testing.assert_allclose(published.velocity_W, crossing_v + GRAVITY_W * (39 / 30.0 - crossing_s), atol=0.1)
+    assert sum(track.is_piece for track in born) == 2
 
 
 def test_pieces_are_published_when_they_are_to_be_cut_again():

@@ -45,8 +45,11 @@ MIN_INLIER_SHARE = 0.6
 observations disagree with is not a free flight."""
 
 MAX_RMS_SIGMAS = 4.0
-"""A track whose inliers' RMS residual exceeds this many detection sigmas (plus 5 mm) does not fly
-ballistically (an association error, or something that is not a free object) and is not published."""
+"""A track whose inliers' RMS residual exceeds this many times their RMS detection sigma (plus 5 mm) does not
+fly ballistically (an association error, or something that is not a free object) and is not published.
+The RMS of the sigmas, not their median: an object launched far from the camera is seen with a large
+sigma at first and a small one once near, and the first observations' residuals, as large as their
+sigmas, would otherwise hold back a good track against the near ones' median for a second or more."""
 
 OUTLIER_ROUNDS = 3
 """Most observations left out (or readmitted) per update of a track's fit."""
@@ -295,7 +298,36 @@ class BallisticTracker:
 
     def _extended(self, track: Track, time_s: float, detection: Detection) -> Track:
         observations = (*track.observations, self._observation(time_s, detection))
-        return replace(track, observations=observations, fit=self._fit(observations, track.fit.inliers))
+        track = replace(track, observations=observations, fit=self._fit(observations, track.fit.inliers))
+        if track.piece_of is not None and not self._flies_as_piece(track):
+            track = replace(track, piece_of=None)
+        return track
+
+    def _flies_as_piece(self, track: Track) -> bool:
+        """Whether a track born near a cut fruit's path (``piece_of``) flies as a piece of a cut fruit. Until its
+        fit has ``min_observations`` inliers, yes; then it is an object launched through that space after
+        the cut, and no piece, if for every cut that its birth could be a piece of (``PIECE_WINDOW_S``) it
+        rises faster than the cut fruit's path by more than ``PIECE_SPREAD_MPS`` and its flight, traced back
+        to the cut, was not where the fruit was cut (each plus 3σ of the fit).
+
+        Told a piece at birth, such an object would never be published: a bomb unseen, a fruit never
+        planned for. A piece knocked about by the blade or the arm after the cut may fly anywhere, but it
+        falls: only a rising object is taken off the pieces."""
+        fit = track.fit
+        if fit.inlier_count < self.config.min_observations:
+            return True
+        born_s = track.observations[0].time_s
+        for mark in self.cut_marks:
+            if not 0.0 <= born_s - mark.time_s <= PIECE_WINDOW_S:
+                continue
+            path_vz = mark.velocity_W[2] + GRAVITY_W[2] * (fit.reference_time_s - mark.time_s)
+            sigma_vz = math.sqrt(max(float(fit.covariance[5, 5]), 0.0))
+            if fit.velocity_W[2] - path_vz <= PIECE_SPREAD_MPS + 3.0 * sigma_vz:
+                return True
+            centre, spread = fit.predict(mark.time_s)
+            if float(np.linalg.norm(centre - mark.position_W)) <= mark.reach_m(mark.time_s) + 3.0 * spread:
+                return True
+        return False
 
     def _fit(self, observations: tuple[Observation, ...], previous_inliers: tuple[bool, ...]) -> TrackFit:
         kind, is_bomb, radius = self._vote(observations, previous_inliers)
@@ -368,8 +400,9 @@ class BallisticTracker:
         inliers = fit.inlier_count
         if inliers < self.config.min_observations or inliers < MIN_INLIER_SHARE * len(track.observations):
             return False
-        sigmas = [o.detection.sigma_m for o, kept in zip(track.observations, fit.inliers, strict=True) if kept]
-        return fit.rms_m <= MAX_RMS_SIGMAS * float(np.median(sigmas)) + 0.005
+        sigmas = np.array([o.detection.sigma_m for o, kept in zip(track.observations, fit.inliers, strict=True)
+                           if kept])
+        return fit.rms_m <= MAX_RMS_SIGMAS * float(np.sqrt(np.mean(sigmas**2))) + 0.005
 
     def predictions(self) -> list[FruitPrediction]:
         """Ballistic predictions of every trustworthy track; ``fruit_id`` is the track id."""

@@ -48,6 +48,28 @@ REST_SAMPLE_SPACING_S = 0.02
 """Time between checks (s) of a resting blade against the paths (fruit fall at most ~20 cm in that time)."""
 
 
+@dataclass(frozen=True, order=True)
+class Harm:
+    """How badly a motion that is not clear comes to the objects in view, compared field by field (less is
+    less harm): the bombs the blade is predicted to touch, the bombs it comes within their margin of, how
+    deep it comes into a bomb's margin (m, to the centimetre), the objects it comes within their margin of.
+    Touching a bomb ends the round; passing near one may still miss it, so the shallower the better."""
+
+    bombs_touched: int
+    bombs_too_close: int
+    bomb_intrusion_m: float
+    objects_too_close: int
+
+    @property
+    def clear(self) -> bool:
+        """True when the motion keeps its margin from every object."""
+        return self.objects_too_close == 0
+
+
+CLEAR = Harm(0, 0, 0.0, 0)
+"""The harm of a motion clear of everything."""
+
+
 @dataclass(frozen=True)
 class BladeSweep:
     """The blade's poses along a motion: sim times (s), rotations R_WK (n, 3, 3) and origins p_WK (n, 3);
@@ -144,6 +166,18 @@ class Clearance:
     def collides(self, sweep: BladeSweep, prediction: FruitPrediction) -> bool:
         """True when the blade comes within its margin of the object anywhere along ``sweep``."""
         return bool(np.any(self.gaps(sweep, prediction) < self.margins(sweep, prediction)))
+
+    def harm(self, sweeps: list[BladeSweep], objects: list[FruitPrediction], too_close: frozenset[int]) -> Harm:
+        """The ``Harm`` of a motion made of ``sweeps`` whose blade comes within the margin of the objects
+        ``too_close`` (ids among ``objects``), judged on the bombs among them."""
+        touched, intrusion = 0, 0.0
+        bombs = [o for o in objects if o.is_bomb and o.fruit_id in too_close]
+        for bomb in bombs:
+            gaps = [self.gaps(s, bomb) for s in sweeps if len(s.times)]
+            touched += any(bool(np.any(g <= 0.0)) for g in gaps)
+            for sweep, g in zip((s for s in sweeps if len(s.times)), gaps, strict=True):
+                intrusion = max(intrusion, float(np.max(self.margins(sweep, bomb) - g)))
+        return Harm(touched, len(bombs), round(intrusion, 2), len(too_close))
 
     def strikes_target_early(self, sweep: BladeSweep, prediction: FruitPrediction, cut_time_s: float) -> bool:
         """True when the blade comes within ``TARGET_CLEARANCE_M`` of the fruit it is swinging at before the

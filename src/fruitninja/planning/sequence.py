@@ -21,7 +21,7 @@ from typing import Protocol
 
 import numpy as np
 
-from fruitninja.planning.clearance import BladeSweep
+from fruitninja.planning.clearance import CLEAR, BladeSweep, Harm
 from fruitninja.planning.commit import CutConfidence
 from fruitninja.planning.intercept import CutState
 from fruitninja.planning.motion import ArmState, Segment
@@ -124,6 +124,8 @@ class Tail:
     dodges: bool = False
     ready_cut: ReadyCut | None = None
     settled_s: float = float("nan")
+    # How badly it comes to ``conflicts`` (``clearance.Harm``; CLEAR when it has none).
+    harm: Harm = CLEAR
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fruitninja.planning.clearance import SAMPLE_SPACING_S, BladeSweep, Clearance
+from fruitninja.planning.clearance import CLEAR, SAMPLE_SPACING_S, BladeSweep, Clearance, Harm
 from fruitninja.planning.commit import CutConfidence, cut_confidence
 from fruitninja.planning.intercept import (
     BLADE_REGION_Y_K,
@@ -280,8 +280,11 @@ class WavePlanner:
                                            "every swing found needed more torque than the arm has")
         if plan.purpose == "stop" and self._on_ready_move(problem) and self._rests_clear(problem):
             plan = self._keep_moving_to_ready(problem, plan)
-        elif not plan.success and plan.purpose in ("stop", "dodge") and self._dodge_stays_clear(problem):
-            plan = self._keep_dodging(problem, plan)
+        elif not plan.success and plan.purpose in ("stop", "dodge"):
+            under_way = self._dodge_under_way(problem)
+            if under_way is not None and (under_way.clear or (under_way.bombs_too_close
+                                                              and not self._ending_harm(problem) < under_way)):
+                plan = self._keep_dodging(problem, plan)
         plan.solve_time_s = time.perf_counter() - started
         plan.attempts = problem.attempts
         return plan
@@ -488,26 +491,36 @@ class WavePlanner:
         plan.replan_at_s = problem.consult_for(problem.request.previous.end_time_s)
         return plan
 
-    def _dodge_stays_clear(self, problem: PlanningRound) -> bool:
-        """Whether the arm is dodging (the motion under way is a dodge) and the rest of that move, and the pose
-        it ends at, keep the blade clear of every object in view."""
+    def _dodge_under_way(self, problem: PlanningRound) -> Harm | None:
+        """How the rest of the dodge under way, and the pose it ends at, come to the objects in view (``CLEAR``
+        when the blade keeps clear of all of them); None when the arm is not dodging."""
         previous = problem.request.previous
         if (problem.start.resting or previous is None or previous.purpose != "dodge" or previous.trajectory is None
                 or previous.end_time_s <= problem.now_s):
-            return False
+            return None
         duration = previous.end_time_s - previous.start_time_s
         local = np.append(np.arange(problem.now_s - previous.start_time_s, duration, SAMPLE_SPACING_S), duration)
         q = previous.trajectory.vector_values(local).T
         rotations, origins = self.ninja.katana_poses(q)
-        moving = BladeSweep(previous.start_time_s + local, rotations, origins)
-        resting = BladeSweep.resting(self.ninja, q[-1], previous.end_time_s)
-        return not any(self.clearance.collides(moving, o) or self.clearance.collides(resting, o)
-                       for o in problem.objects)
+        sweeps = [BladeSweep(previous.start_time_s + local, rotations, origins),
+                  BladeSweep.resting(self.ninja, q[-1], previous.end_time_s)]
+        too_close = frozenset(o.fruit_id for o in problem.objects
+                              if any(self.clearance.collides(sweep, o) for sweep in sweeps))
+        return self.clearance.harm(sweeps, problem.objects, too_close) if too_close else CLEAR
+
+    @staticmethod
+    def _ending_harm(problem: PlanningRound) -> Harm:
+        """The harm of the ending a plan that cuts nothing takes from the arm's state (``CLEAR`` when clear, or
+        when there is none)."""
+        ending = problem.tail(problem.root)
+        return CLEAR if ending is None else ending.harm
 
     def _keep_dodging(self, problem: PlanningRound, dodge: SwingPlan) -> SwingPlan:
-        """Instead of ``dodge`` (a new stop or dodge: nothing found to cut), the dodge under way carries on,
-        still clear of everything in view. Each new dodge starts by braking the arm: re-planned at every
-        frame, the arm would brake and start again and never get out of the way."""
+        """Instead of ``dodge`` (a new stop or dodge: nothing found to cut), the dodge under way carries on: it
+        is still clear of everything in view, or it comes near a bomb and none of the new endings does less
+        harm. Each new dodge starts by braking the arm: re-planned at every frame, the arm would brake and
+        start again and never get out of the way. (Near fruit only, a new ending is taken as before: a brush
+        with a fruit costs that fruit at most.)"""
         return self._carry_on(problem, dodge, f"the dodge under way carries on ({dodge.message})")
 
     def _carry_on(self, problem: PlanningRound, replaced: SwingPlan, message: str) -> SwingPlan:
@@ -846,7 +859,8 @@ class PlanningRound:
         follow-through, else a dodge to a safe pose.
 
         For the empty sequence, the least harmful ending when none is clear (the arm must do something: see
-        ``least_harmful``); for a sequence of cuts, None then. A ready ending is never taken with conflicts.
+        ``clearance.Harm``; a tie keeps the first); for a sequence of cuts, None then. A ready ending is never
+        taken with conflicts.
         """
         ready = self.ready_tail(node)
         if ready is not None:
@@ -860,11 +874,13 @@ class PlanningRound:
                 continue
             conflicts = (self._conflicts_of(("ending", from_key, index), ending.sweep, ignore)
                          | self._conflicts_of(("rest", from_key, index), ending.rest, ignore, resting=True))
-            tail = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts, dodges=ending.dodges)
             if not conflicts:
-                return tail
-            if best is None or least_harmful(tail.conflicts, best.conflicts, self.bombs):
-                best = tail
+                return Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
+                            dodges=ending.dodges)
+            harm = self.planner.clearance.harm([ending.sweep, ending.rest], self.objects, conflicts)
+            if best is None or harm < best.harm:
+                best = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
+                            dodges=ending.dodges, harm=harm)
         if not node.steps:
             return best
         if best is None:
@@ -1371,12 +1387,6 @@ class ChainPlanner(WavePlanner):
                         cuts: list[Candidate], exact_end: bool = False) -> tuple[object, float, float, str]:
         """The segments played one after another (the search checked them; they end where they end)."""
         return chain_trajectory(segments), start_s, start_s + float(sum(s.duration for s in segments)), ""
-
-
-def least_harmful(conflicts: frozenset[int], than: frozenset[int], bombs: set[int]) -> bool:
-    """Whether an ending that comes too close to the objects ``conflicts`` does less harm than one that comes
-    too close to ``than``: fewer bombs first (touching one ends the round), then fewer objects."""
-    return (len(conflicts & bombs), len(conflicts)) < (len(than & bombs), len(than))
 
 
 def _commit_reason(confidence: CutConfidence) -> str:
