@@ -282,8 +282,7 @@ class WavePlanner:
             plan = self._keep_moving_to_ready(problem, plan)
         elif not plan.success and plan.purpose in ("stop", "dodge"):
             under_way = self._dodge_under_way(problem)
-            if under_way is not None and (under_way.clear or (under_way.bombs_too_close
-                                                              and not self._ending_harm(problem) < under_way)):
+            if under_way is not None and (under_way.clear or not self._ending_harm(problem) < under_way):
                 plan = self._keep_dodging(problem, plan)
         plan.solve_time_s = time.perf_counter() - started
         plan.attempts = problem.attempts
@@ -517,10 +516,9 @@ class WavePlanner:
 
     def _keep_dodging(self, problem: PlanningRound, dodge: SwingPlan) -> SwingPlan:
         """Instead of ``dodge`` (a new stop or dodge: nothing found to cut), the dodge under way carries on: it
-        is still clear of everything in view, or it comes near a bomb and none of the new endings does less
-        harm. Each new dodge starts by braking the arm: re-planned at every frame, the arm would brake and
-        start again and never get out of the way. (Near fruit only, a new ending is taken as before: a brush
-        with a fruit costs that fruit at most.)"""
+        is still clear of everything in view, or none of the new endings does less harm. Each new dodge
+        starts by braking the arm: re-planned at every frame, the arm would brake and start again and never
+        get out of the way, and a fruit rising into it would knock the wrist past its speed limit."""
         return self._carry_on(problem, dodge, f"the dodge under way carries on ({dodge.message})")
 
     def _carry_on(self, problem: PlanningRound, replaced: SwingPlan, message: str) -> SwingPlan:
