@@ -170,12 +170,13 @@ class Clearance:
     def harm(self, sweeps: list[BladeSweep], objects: list[FruitPrediction], too_close: frozenset[int]) -> Harm:
         """The ``Harm`` of a motion made of ``sweeps`` whose blade comes within the margin of the objects
         ``too_close`` (ids among ``objects``), judged on the bombs among them."""
-        touched, intrusion = 0, 0.0
+        sampled = [sweep for sweep in sweeps if len(sweep.times)]
         bombs = [o for o in objects if o.is_bomb and o.fruit_id in too_close]
+        touched, intrusion = 0, 0.0
         for bomb in bombs:
-            gaps = [self.gaps(s, bomb) for s in sweeps if len(s.times)]
+            gaps = [self.gaps(sweep, bomb) for sweep in sampled]
             touched += any(bool(np.any(g <= 0.0)) for g in gaps)
-            for sweep, g in zip((s for s in sweeps if len(s.times)), gaps, strict=True):
+            for sweep, g in zip(sampled, gaps, strict=True):
                 intrusion = max(intrusion, float(np.max(self.margins(sweep, bomb) - g)))
         return Harm(touched, len(bombs), round(intrusion, 2), len(too_close))
 
