@@ -133,6 +133,18 @@ def test_bad_scenario_files_are_one_line_and_exit_2(tmp_path):
     assert not out.exists()
 
 
+def test_a_folder_named_like_a_built_in_scenario_does_not_hide_it(tmp_path, monkeypatch):
+    """A study's output folder in the working directory (``--out bombs``) named like a built-in scenario:
+    ``--scenario bombs`` still means the built-in, as it did before the folder was made."""
+    from fruitninja.scenario import builtin_scenarios, resolve_scenario_file
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "bombs").mkdir()
+    assert resolve_scenario_file("bombs") == builtin_scenarios()["bombs"][0]
+    assert invoke("scenario", "--scenario", "bombs").stdout == invoke("scenario", "--scenario",
+                                                                     str(builtin_scenarios()["bombs"][0])).stdout
+
+
 def test_an_empty_scenario_file_changes_nothing(tmp_path):
     empty = tmp_path / "empty.yaml"
     empty.write_text("# a scenario that keeps every default\n")

@@ -66,3 +66,36 @@ def test_with_several_fruit_a_later_moment_of_one_fruit_is_weighed_for_the_other
     # One fruit alone gets its first reachable moment, as before.
     alone = search(problem, root, problem.fruits[:1])
     assert [(s.candidate.fruit_id, s.candidate.time_s) for s in alone.best.steps] == [(0, 0.5)]
+
+
+class EitherProblem(Problem):
+    """Fruit 0 (chance 0.8) and fruit 1 (chance 0.9) can each be cut from the start, never both; fruit 2 only
+    right after fruit 1."""
+
+    def __init__(self):
+        self.fruits = [_fruit(0), _fruit(1), _fruit(2)]
+        self.chances = {0: 0.8, 1: 0.9, 2: 0.9}
+
+    def options(self, node: Node, fruit: FruitPrediction):
+        time_s = {0: 0.5, 1: 0.6, 2: 0.9}[fruit.fruit_id]
+        if time_s > node.time_s:
+            yield Candidate(fruit=fruit, cut=CutState(time_s), confidence=None, chance=self.chances[fruit.fruit_id],
+                            key=(fruit.fruit_id, time_s))
+
+    def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
+        origin = node.last.fruit_id if node.steps else None
+        reachable = origin is None and candidate.fruit_id in (0, 1) or origin == 1 and candidate.fruit_id == 2
+        return [Transition(kind="direct", start_s=node.time_s, segments=(), stop_segments=0,
+                           swing_start_s=node.time_s, conflicts=frozenset())] if reachable else []
+
+
+def test_the_fruit_the_swing_under_way_is_aimed_at_is_given_up_only_for_a_clearly_better_sequence():
+    """Fruit 0 and fruit 1 are near equals: with a swing under way at fruit 0 the search keeps to it rather
+    than braking for fruit 1; once fruit 1 brings fruit 2 with it (a whole slice more), it switches."""
+    problem = EitherProblem()
+    root = Node(steps=(), cut=frozenset(), state=REST, time_s=0.0, value=0.0)
+    two = problem.fruits[:2]
+    assert [s.candidate.fruit_id for s in search(problem, root, two).best.steps] == [1]
+    assert [s.candidate.fruit_id for s in search(problem, root, two, under_way=frozenset({0})).best.steps] == [0]
+    both = search(problem, root, problem.fruits, under_way=frozenset({0}))
+    assert [s.candidate.fruit_id for s in both.best.steps] == [1, 2]

@@ -254,8 +254,9 @@ def builtin_scenarios() -> dict[str, tuple[Path, str]]:
 def resolve_scenario_file(name_or_path: str | Path) -> Path:
     """The file a ``--scenario`` argument means: an existing file, else the built-in scenario of that name.
 
+    A folder named like a built-in (a study's output folder ``bombs``, say) does not hide the built-in.
     Raises ``ScenarioError`` naming the argument and the built-ins when it is neither, or when it names
-    something that is not a regular file (a folder, a device such as ``/dev/null``).
+    something else that is not a regular file (a folder, a device such as ``/dev/null``).
     """
     path = Path(name_or_path)
     try:
@@ -264,11 +265,11 @@ def resolve_scenario_file(name_or_path: str | Path) -> Path:
         raise ScenarioError(f"scenario file {shown(str(name_or_path))} cannot be used ({_os_reason(error)})") from None
     if regular:
         return path
-    if exists:
-        raise ScenarioError(f"scenario file {name_or_path!s} is not a regular file (a YAML file is expected)")
     builtins = builtin_scenarios()
     if str(name_or_path) in builtins:
         return builtins[str(name_or_path)][0]
+    if exists:
+        raise ScenarioError(f"scenario file {name_or_path!s} is not a regular file (a YAML file is expected)")
     raise ScenarioError(f"scenario file {name_or_path!s} does not exist and is not a built-in scenario "
                         f"(built-in: {', '.join(builtins)})")
 

@@ -48,6 +48,11 @@ from its first reachable one (up to ALTERNATIVE_TRIES more cut times)."""
 SIMILAR_SWING_WINDOW_S = 0.1
 """When no motion reaches a cut in time, cut times up to this much earlier (s) are not tried."""
 
+UNDER_WAY_BONUS = 0.3
+"""A sequence that still cuts the fruit the swing under way is aimed at counts this many slices more: a new
+plan gives that swing up only for a clearly better one (each switch brakes the arm and starts again, and
+re-planned every frame on sharpening predictions the choice would otherwise flip between near equals)."""
+
 MARGIN_WEIGHT = 0.02
 FINISH_WEIGHT = 0.002
 """Tie-breakers of a sequence's value (per unit of speed margin, per second of its last cut after now):
@@ -249,13 +254,18 @@ class SearchResult:
 
 
 def search(problem: SequenceProblem, root: Node, fruits: list[FruitPrediction],
-           beam_width: int = BEAM_WIDTH) -> SearchResult:
+           beam_width: int = BEAM_WIDTH, under_way: frozenset[int] = frozenset()) -> SearchResult:
     """The best sequence of cuts from ``root`` among ``fruits``, and how it ends.
 
-    Best by ``value_of`` among the sequences that have a clear ending (``problem.tail``); the empty
+    Best by ``value_of`` (plus ``UNDER_WAY_BONUS`` for each fruit of ``under_way`` it cuts: the fruit the
+    swing under way is aimed at) among the sequences that have a clear ending (``problem.tail``); the empty
     sequence (root) competes too, with its own ending.
     """
     now_s = root.time_s
+
+    def rank(node: Node) -> float:
+        return node.value + UNDER_WAY_BONUS * len(node.cut & under_way)
+
     beam = [root]
     explored: list[Node] = [root]
     for _ in range(len(fruits)):
@@ -270,10 +280,10 @@ def search(problem: SequenceProblem, root: Node, fruits: list[FruitPrediction],
                         children[key] = child
         if not children:
             break
-        beam = sorted(children.values(), key=lambda n: n.value, reverse=True)[:beam_width]
+        beam = sorted(children.values(), key=rank, reverse=True)[:beam_width]
         explored.extend(beam)
     reached = frozenset().union(*(node.cut for node in explored))
-    for node in sorted(explored, key=lambda n: n.value, reverse=True):
+    for node in sorted(explored, key=rank, reverse=True):
         if not node.steps:
             break
         ending = problem.tail(node)

@@ -270,7 +270,7 @@ class WavePlanner:
             plan.solve_time_s = time.perf_counter() - started
             return plan
         for _ in range(MAX_BUILD_ROUNDS):
-            found = search(problem, problem.root, problem.fruits)
+            found = search(problem, problem.root, problem.fruits, under_way=self._aimed_at(problem))
             problem.reached = found.reached
             plan = self._make_plan(problem, found)
             if plan is not None:
@@ -473,6 +473,14 @@ class WavePlanner:
             # where a swing from rest may reach what is still in view (nothing else need change meanwhile).
             plan.replan_at_s = problem.consult_for(previous.end_time_s)
         return plan
+
+    @staticmethod
+    def _aimed_at(problem: PlanningRound) -> frozenset[int]:
+        """The fruit the swing under way is still to cut (none while the arm rests or moves without cuts)."""
+        previous = problem.request.previous
+        if previous is None or not previous.success or problem.start.resting:
+            return frozenset()
+        return frozenset(c.fruit_id for c in previous.cuts if c.time_s > problem.now_s)
 
     @staticmethod
     def _on_ready_move(problem: PlanningRound) -> bool:
