@@ -269,8 +269,9 @@ class WavePlanner:
                              message="nothing to cut, and the blade rests clear of the falling pieces")
             plan.solve_time_s = time.perf_counter() - started
             return plan
+        aimed_at = self._aimed_at(problem)
         for _ in range(MAX_BUILD_ROUNDS):
-            found = search(problem, problem.root, problem.fruits, under_way=self._aimed_at(problem))
+            found = search(problem, problem.root, problem.fruits, under_way=aimed_at)
             problem.reached = found.reached
             plan = self._make_plan(problem, found)
             if plan is not None:
