@@ -185,6 +185,12 @@ def test_the_summary_counts_waves_bombs_combos_and_reasons():
     ("the plan at t=0.500 s failed: fruit 3: no cut within 0.2 m; fruit 4: x", None,
      "the plan failed: no cut within # m"),
     ("the plan at t=0.500 s failed", None, "the plan failed"),
+    # The earlier plan's words a reason adds for a fruit found out of reach at last leave its category as it was.
+    ("the plan at t=1.900 s failed: no cut time along its predicted path is within reach; at t=0.500 s: every "
+     "swing to it would pass too close to fruit 1", None,
+     "the plan failed: no cut time along its predicted path is within reach"),
+    ("never planned for: the arm was committed to other fruit's swings; at t=0.500 s: too little time left", None,
+     "never planned for: the arm was committed to other fruit"),
 ])
 def test_miss_categories_drop_times_and_numbers(reason, by, category):
     assert miss_category(reason, by) == category

@@ -11,7 +11,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from fruitninja.cutting import CutMonitor, add_cut_log, cut_requirement
-from fruitninja.pieces import cap_volume_m3
+from fruitninja.pieces import cap_mass_properties, cap_volume_m3
 from fruitninja.planning.types import GRAVITY_W
 from fruitninja.world import add_arm_controller, build_dojo, set_fruit_state
 from tests.conftest import oracle_scenario
@@ -544,3 +544,35 @@ def test_a_turning_blade_meets_the_fruit_with_its_point_s_own_velocity(ninja, wr
     assert event.blade_normal_speed_mps == pytest.approx(float(v_point @ edge_W), abs=0.05)
     v_origin = ninja.point_jacobian(q, np.zeros(3))[3:] @ v
     assert abs(float((v_point - v_origin) @ edge_W)) > 0.2, "the turn matters at the point (else this tests nothing)"
+
+
+def test_a_piece_spinning_fast_in_free_flight_keeps_its_spin(ninja):
+    """The discrete plant takes a free body's gyroscopic term (ω × Iω) explicitly: a cap flying with its own
+    unequal inertia, spun at 300 rad/s off its axis, spins faster and faster (within a second the plant's
+    state is NaN, as in a `bombs` episode where a cap knocked by the blade went on spinning faster). With the
+    isotropic inertia of the same trace that pieces fly with (``tumbling_mass``), its spin stays what it was."""
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.math import SpatialVelocity
+
+    from fruitninja.cutting import tumbling_mass
+    from fruitninja.world import set_mass_properties
+
+    cap = cap_mass_properties(0.075, 0.04, 600.0)
+    tumbling = tumbling_mass(cap)
+    assert tumbling.mass_kg == cap.mass_kg and np.allclose(tumbling.com, cap.com)
+    assert np.trace(tumbling.inertia) == pytest.approx(np.trace(cap.inertia))
+    assert np.allclose(tumbling.inertia, tumbling.inertia[0, 0] * np.eye(3))
+    w0 = 300.0 * np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)
+
+    def spin_after(mass, duration_s: float) -> float:
+        rig = StillBladeRig(ninja)
+        body = rig.dojo.piece_slots[0]
+        set_mass_properties(rig.dojo.plant, rig.context, body, mass)
+        rig.dojo.plant.SetFreeBodyPose(rig.context, body, RigidTransform([0.0, 5.0, 10.0]))
+        rig.dojo.plant.SetFreeBodySpatialVelocity(rig.context, body, SpatialVelocity(w0, np.zeros(3)))
+        rig.simulator.Initialize()
+        rig.monitor.advance(rig.simulator, duration_s)
+        return float(np.linalg.norm(rig.dojo.plant.EvalBodySpatialVelocityInWorld(rig.context, body).rotational()))
+
+    assert spin_after(cap, 0.1) > 1.05 * 300.0, "the instability the isotropic inertia avoids"
+    assert spin_after(tumbling, 1.0) == pytest.approx(300.0, rel=1e-9)

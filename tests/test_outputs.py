@@ -276,6 +276,54 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
     assert expected in _reason(fruit, result, latest_cut_s=3.7)
 
 
+def test_a_fruit_out_of_reach_at_last_is_told_by_the_plan_that_last_left_it_for_another_reason():
+    """A fruit's last plan often finds it out of reach: by then it has flown past. The reason adds what the
+    latest plan before it said of that fruit when it left it uncut for another reason (a plan for other fruit
+    gives one for each fruit it leaves), naming the launched fruit; a plan that planned a cut of it ends the
+    look back, and a fruit never weighed keeps its reason as it was."""
+    from fruitninja.planning.types import OUT_OF_REACH
+
+    def weighing(at_s: float, reason: str) -> SwingPlan:
+        plan = _plan(1, True)
+        plan.plan_time_s = at_s
+        plan.skipped = [SkippedFruit(fruit_id=4, reason=reason, target_fruit_id=0),
+                        SkippedFruit(fruit_id=5, reason="too little time left to swing to it", target_fruit_id=1)]
+        return plan
+
+    busy = weighing(0.5, "every swing to it would pass too close to fruit 5")
+    past = weighing(1.2, OUT_OF_REACH)
+    failed = _plan(0, False, OUT_OF_REACH)
+    failed.plan_time_s = 1.9
+    failed.skipped = [SkippedFruit(fruit_id=4, reason=OUT_OF_REACH, target_fruit_id=0)]
+    fruit = _fruit(0)
+    result = _result([fruit, _fruit(1, "sliced")], [busy, past, failed], [])
+    assert _reason(fruit, result, latest_cut_s=3.7) == (
+        f"the plan at t=1.900 s failed: {OUT_OF_REACH}; at t=0.500 s: every swing to it would pass too close "
+        "to fruit 1")
+
+    # Never aimed at, but weighed: the camera did track it, and the plan that left it says why.
+    result = _result([fruit, _fruit(1, "sliced")], [busy, past], [], oracle=False)
+    assert _reason(fruit, result, latest_cut_s=3.7) == (
+        "never planned for: the arm was committed to other fruit's swings; at t=0.500 s: every swing to it "
+        "would pass too close to fruit 1")
+
+    # A later plan planned a cut of it: what came before that no longer explains the miss.
+    planned = weighing(0.8, OUT_OF_REACH)
+    planned.cuts = [PlannedCut(fruit_id=4, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
+                               blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
+                               blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
+                               fits_tolerance=True, target_fruit_id=0)]
+    result = _result([fruit, _fruit(1, "sliced")], [busy, planned, past, failed], [])
+    assert _reason(fruit, result, latest_cut_s=3.7) == f"the plan at t=1.900 s failed: {OUT_OF_REACH}"
+
+    # Only ever out of reach, or never weighed at all: as before.
+    result = _result([fruit, _fruit(1, "sliced")], [past, failed], [])
+    assert _reason(fruit, result, latest_cut_s=3.7) == f"the plan at t=1.900 s failed: {OUT_OF_REACH}"
+    result = _result([fruit, _fruit(1, "sliced")], [_plan(1, True)], [], oracle=False)
+    assert _reason(fruit, result, latest_cut_s=3.7) == ("never planned for: the arm was committed to other fruit's "
+                                                        "swings, or no track of it reached the planner")
+
+
 def test_plan_targets_are_explained():
     sliced = _fruit(0, "sliced")
     sliced.cut_time_s = 0.2

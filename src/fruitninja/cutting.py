@@ -43,7 +43,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, DiagramBuilder, EventStatus
 
 from fruitninja.catalogue import ObjectSpec, fruit_kind_names
-from fruitninja.pieces import ConvexPiece, Section
+from fruitninja.pieces import ConvexPiece, MassProperties, Section
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import CutEvent, CutRequirement, CutRequirements
 from fruitninja.resources import CollectableLeafSystem
@@ -594,7 +594,7 @@ class CutMonitor:
         spin_axis = spin_axis / max(np.linalg.norm(spin_axis), 1e-9)
         shapes, offsets = (shape_a, shape_b), (R_WB @ p_BA, R_WB @ p_BB)
         masses = np.array([s.mass.mass_kg for s in shapes])
-        inertias_W = [R_WB @ s.mass.inertia @ R_WB.T for s in shapes]
+        inertias_W = [R_WB @ tumbling_mass(s.mass).inertia @ R_WB.T for s in shapes]
 
         def leaving(scale: float, common: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
             push = 2.0 * self.config.separation_speed_mps * reduced_mass_kg(*masses) * scale
@@ -666,7 +666,7 @@ class CutMonitor:
             body = self.dojo.piece_slots[slot]
             visuals = shape_piece(self.dojo, root_context, slot, shape,
                                   f"fruit{target.fruit.fruit_id}_piece{piece_id}", spec.rgba, spec.flesh_rgba)
-            set_mass_properties(plant, context, body, shape.mass)
+            set_mass_properties(plant, context, body, tumbling_mass(shape.mass))
             plant.SetFreeBodyPose(context, body, RigidTransform(X_WB.rotation(), X_WB.translation() + offset))
             plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(w_piece, v_piece))
             shown += list(visuals)
@@ -721,9 +721,24 @@ def _translational_velocity_indices(bodies: list) -> np.ndarray:
                     dtype=int).reshape(-1, 3)
 
 
+def tumbling_mass(mass: MassProperties) -> MassProperties:
+    """The mass properties a piece body flies with in the plant: ``mass``'s mass and centre of mass, and an
+    isotropic inertia with the same trace (the mean of its principal moments, kg·m²).
+
+    The discrete plant takes a free body's gyroscopic term (ω × Iω) explicitly: for an unequal inertia
+    (a cap, or a sliver) spinning fast, as a piece knocked by the blade does, that adds energy at every
+    step, and the spin grows without bound (in a `bombs` episode a cap knocked to 240 rad/s spun at 1,600
+    rad/s 2.7 s later and then went to NaN, which ended the episode with an error). With an isotropic
+    inertia the term is zero and a piece in free flight keeps its spin. The cut's bookkeeping (the pieces'
+    leaving spin and their kinetic energy) uses the same inertia, so the plant loses exactly the cut's energy.
+    """
+    moment = float(np.trace(np.asarray(mass.inertia, float))) / 3.0
+    return MassProperties(mass_kg=mass.mass_kg, com=np.asarray(mass.com, float), inertia=moment * np.eye(3))
+
+
 def _body_energy(shape: ConvexPiece, R_WB: np.ndarray, v_com: np.ndarray, omega: np.ndarray) -> float:
     """Kinetic energy (J) of a piece moving at ``v_com`` (m/s) and spinning at ``omega`` (rad/s, W)."""
-    inertia_W = R_WB @ shape.mass.inertia @ R_WB.T
+    inertia_W = R_WB @ tumbling_mass(shape.mass).inertia @ R_WB.T
     return float(0.5 * shape.mass.mass_kg * v_com @ v_com + 0.5 * omega @ inertia_W @ omega)
 
 

@@ -35,7 +35,7 @@ from fruitninja.perception.source import add_prediction_source
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.registry import make_planner
 from fruitninja.planning.system import SwingPlannerSystem
-from fruitninja.planning.types import CutEvent, SwingPlan
+from fruitninja.planning.types import OUT_OF_REACH, CutEvent, SkippedFruit, SwingPlan
 from fruitninja.replay import (
     SAMPLE_STEPS,
     PredictionHistory,
@@ -404,7 +404,10 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
         # its message; this fruit's own reason is the one that explains it.
         own = next((s for s in last.skipped if s.target_fruit_id == fruit.fruit_id), None)
         why = own.reason if own is not None else last.message
-        return f"the plan at t={last.plan_time_s:.3f} s failed: {_named_by_launch(why, last)}"
+        reason = f"the plan at t={last.plan_time_s:.3f} s failed: {_named_by_launch(why, last)}"
+        if why.startswith(OUT_OF_REACH):
+            reason += _earlier_reason(fruit.fruit_id, result, last.plan_time_s)
+        return reason
     if mine:
         return (f"its swing (planned at t={mine[-1].plan_time_s:.3f} s) was replaced by another plan before "
                 "it started")
@@ -415,8 +418,25 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
     if arrival > latest_cut_s:
         return (f"never planned for: it reaches the arm at {arrival:.2f} s, after the last cut an episode "
                 f"allows ({latest_cut_s:.2f} s, to leave the swing time to finish)")
-    unseen = "" if result.scenario.perception.oracle else ", or no track of it reached the planner"
-    return f"never planned for: the arm was committed to other fruit's swings{unseen}"
+    earlier = _earlier_reason(fruit.fruit_id, result, math.inf)
+    unseen = "" if result.scenario.perception.oracle or earlier else ", or no track of it reached the planner"
+    return f"never planned for: the arm was committed to other fruit's swings{unseen}{earlier}"
+
+
+def _earlier_reason(fruit_id: int, result: EpisodeResult, before_s: float) -> str:
+    """What the latest plan made before ``before_s`` (sim time, s) that weighed ``fruit_id`` and left it
+    uncut said, as a clause to add to a reason ("; at t=… s: …"), when that is more than the fruit being
+    out of reach (a plan for other fruit gives its reason for each fruit it leaves); "" when no such plan
+    came after the last one that planned a cut of it."""
+    for plan in reversed(result.plans):
+        if plan.plan_time_s >= before_s:
+            continue
+        if any(cut.target_fruit_id == fruit_id for cut in plan.cuts):
+            return ""
+        skip: SkippedFruit | None = next((s for s in plan.skipped if s.target_fruit_id == fruit_id), None)
+        if skip is not None and not skip.reason.startswith(OUT_OF_REACH):
+            return f"; at t={plan.plan_time_s:.3f} s: {_named_by_launch(skip.reason, plan)}"
+    return ""
 
 
 PURPOSE_WORDS = {"stop": "brought the arm to rest", "dodge": "moved the blade out of the way",

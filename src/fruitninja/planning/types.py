@@ -111,6 +111,11 @@ class PlannedCut:
         }
 
 
+OUT_OF_REACH = "no cut time along its predicted path is within reach"
+"""A plan's reason for a fruit no cut of which is within the arm's reach from where it is: the whole story
+only when the fruit never was (``episode`` then looks back for the plan that tells why)."""
+
+
 @dataclass
 class SkippedFruit:
     """A fruit in view that a plan does not cut, and why (``reason``, words a newcomer can read)."""

@@ -66,6 +66,7 @@ from fruitninja.planning.motion import (
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.sequence import MIN_CUT_GAP_S, Candidate, Node, SearchResult, Tail, Transition, search
 from fruitninja.planning.types import (
+    OUT_OF_REACH,
     CutRequirements,
     FruitPrediction,
     PlannedCut,
@@ -950,7 +951,7 @@ class PlanningRound:
                     return (f"{notes[category]} where a cut is fast enough; elsewhere it needs {need:.1f} m/s "
                             f"along the edge normal and this arm reaches {reach:.1f} m/s")
                 return notes[category]
-        return "no cut time along its predicted path is within reach"
+        return OUT_OF_REACH
 
     @staticmethod
     def message(skipped: tuple[SkippedFruit, ...]) -> str:
@@ -1007,7 +1008,7 @@ class PlanningRound:
 
         ranked = planner.memo.get(key, make)
         if not ranked:
-            self.note(fruit.fruit_id, "none", "no cut time along its predicted path is within reach")
+            self.note(fruit.fruit_id, "none", OUT_OF_REACH)
         return ranked
 
     def _make_candidate(self, fruit: FruitPrediction, time_s: float, key: tuple, solve):
