@@ -291,8 +291,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         """The next cut of the swing ``moving`` (in progress or about to start), when the re-plan ``plan``
         should let that swing carry on: the re-plan does not cut that fruit (it found no way to, or
         preferred others) and neither dodges, nor waits for a surer prediction, nor readies for that fruit
-        (moves to the ready pose of a cut of it, to commit later), nor keeps off an object the swing
-        is predicted to strike (``SwingPlan.under_way_strikes``), and the fruit is still
+        (moves to the ready pose of a cut of it, to commit later), and the fruit is still
         predicted within ``CARRY_ON_TOLERANCE`` of its radius of where that cut aims (None otherwise). A
         swing about to cut (within ``CARRY_ON_COMMITTED_S``) is worth more than a new plan that gives the
         cut up for others; the fruit after it are planned for once it is done.
@@ -301,7 +300,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         new id: the fruit is then whichever prediction in view passes nearest that cut, and when none is in
         view and the fruit was not cut (``cut_ids``), its flight is still the one the swing was planned for.
         """
-        if plan.purpose in ("dodge", "wait") or plan.under_way_strikes or moving is None or not moving.success:
+        if plan.purpose in ("dodge", "wait") or moving is None or not moving.success:
             return None
         upcoming = [c for c in moving.cuts if c.time_s > start_s]
         if not upcoming:
