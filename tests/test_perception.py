@@ -92,6 +92,30 @@ def test_noisy_detections_carry_their_own_covariance(camera, scenario):
     assert 1.5 < np.mean(squared) < 4.5
 
 
+def test_a_cap_at_the_far_end_of_the_depth_range_is_never_an_overconfident_detection(camera, scenario):
+    """A fruit at the far end of the depth range shows only its nearest cap, under the largest noise: its fit
+    may be dropped, but a detection it gives must carry its error within its covariance (a fit whose rays
+    all missed its sphere once came out with about 1 mm sigma, 0.2-0.3 m off)."""
+    config = scenario.cameras[0]
+    noisy_sphere = make_detector("sphere", PAPER, scenario.perception,
+                                 depth_sigma_per_m2=depth_noise_per_m2(camera.intrinsics, config))
+    rng = np.random.default_rng(3)
+    far = config.depth_range_m[1]
+    squared = []
+    for _ in range(12):
+        truth = np.array([_pixel_to_W(camera, rng.uniform(100, 540), rng.uniform(100, 380),
+                                      far + rng.uniform(-0.5, 1.0) * RADIUS) for _ in range(3)])
+        camera.place(truth)
+        rgb, depth = camera.render()
+        for _ in range(4):
+            for d in noisy_sphere(rgb, add_depth_noise(depth, camera.intrinsics, config, rng), camera.intrinsics,
+                                  camera.X_WC):
+                error = d.center_W - truth[np.argmin(np.linalg.norm(truth - d.center_W, axis=1))]
+                squared.append(error @ np.linalg.solve(d.covariance_W, error))
+    assert len(squared) >= 60, "most caps in range still give a detection"
+    assert max(squared) < 50.0  # χ² with 3 degrees of freedom: beyond 50 about once in 10¹⁰
+
+
 def test_paper_detector_finds_each_colour_with_its_bias(camera, scenario):
     colors = [scenario.object_spec(i).rgba for i in range(3)]
     paper = make_detector("paper", PAPER, scenario.perception, colors)

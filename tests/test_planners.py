@@ -615,6 +615,86 @@ def test_a_dodge_under_way_that_is_no_longer_clear_carries_on_unless_a_new_endin
     assert kept.trajectory is None and kept.message.startswith("the dodge under way carries on"), kept.message
 
 
+def _mid_swing(ninja, request: PlanRequest, swing, now: float, *others: FruitPrediction) -> PlanRequest:
+    """``request`` re-asked at sim time ``now`` (s) from the arm under way on ``swing`` (from home), with the
+    objects ``others`` in view beside its fruit."""
+    q, v, a = evaluate_swing(swing, ninja.home_q, now)
+    return dataclasses.replace(request, start_q=q, start_v=v, start_a=a, earliest_start_s=now,
+                               plan_time_s=now - 0.05, previous=swing, swing_id=0,
+                               rest_q=evaluate_swing(swing, ninja.home_q, swing.end_time_s)[0],
+                               predictions=(request.prediction, *others))
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+@pytest.mark.parametrize("is_bomb", [False, True])
+def test_a_swing_that_would_strike_an_object_seen_late_is_not_carried_on(ninja, solver, is_bomb):
+    """An object seen after the swing started rises into the blade's way before the swing's cut: the re-plan
+    cuts it or keeps off it (a new swing, a stop or a dodge) and says so, and the planner system does not
+    carry the swing under way on in its place; with the object elsewhere nothing is noted."""
+    from fruitninja.planning.clearance import BladeSweep, Clearance
+    from fruitninja.planning.system import SwingPlannerSystem
+
+    plan_swing = _planner(ninja, solver)
+    request = _request(ninja, 7)
+    swing = plan_swing(request)
+    assert swing.success, swing.message
+    cut_s = swing.cuts[0].time_s
+    now = swing.start_time_s + 0.3 * (cut_s - swing.start_time_s)
+    hit_s = 0.5 * (now + 0.1 + cut_s - 0.05)
+    blade_W = ninja.katana_pose(evaluate_swing(swing, ninja.home_q, hit_s)[0]).multiply(
+        np.asarray(ninja.blade.centre_K, dtype=float))
+    rising = FruitPrediction(fruit_id=9, reference_time_s=hit_s, position_W=blade_W,
+                             velocity_W=np.array([0.0, 0.0, 3.0]), radius_m=0.05, is_bomb=is_bomb)
+    moving = _mid_swing(ninja, request, swing, now, rising)
+    again = plan_swing(moving)
+    assert again.under_way_strikes == (9,), again.message
+    assert f"the swing under way would strike {'the bomb' if is_bomb else 'fruit'} 9" in again.message
+    if not any(c.fruit_id == 9 for c in again.cuts):
+        duration = again.end_time_s - again.start_time_s
+        local = np.linspace(0.0, duration, 200)
+        rotations, origins = ninja.katana_poses(again.trajectory.vector_values(local).T)
+        own = BladeSweep(again.start_time_s + local, rotations, origins)
+        assert np.all(Clearance(ninja).gaps(own, rising) > 0.0), "the re-plan keeps its blade off the object"
+    snapshot = {request.prediction.fruit_id: request.prediction, 9: rising}
+    assert SwingPlannerSystem._carried_on_cut(again, swing, snapshot, set(), now) is None
+    # A re-plan that finds no swing: the swing under way carries on unless it strikes what the stop keeps off.
+    stop = dataclasses.replace(again, success=False, purpose="stop", cuts=(), under_way_strikes=())
+    assert SwingPlannerSystem._carried_on_cut(stop, swing, snapshot, set(), cut_s - 0.1) == swing.cuts[0]
+    stop.under_way_strikes = (9,)
+    assert SwingPlannerSystem._carried_on_cut(stop, swing, snapshot, set(), cut_s - 0.1) is None
+    far = dataclasses.replace(rising, position_W=blade_W + np.array([0.0, 3.0, 0.0]))
+    calm = plan_swing(dataclasses.replace(moving, predictions=(request.prediction, far)))
+    assert calm.under_way_strikes == (), calm.message
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_second_track_of_the_fruit_the_swing_aims_at_is_not_a_strike(ninja, solver):
+    """Perception may track one fruit twice: a second track whose path passes where the swing's cut aims is
+    that cut's fruit, not an object the swing would strike, so the swing under way may still carry on; a
+    bomb on the same path is still a strike."""
+    from fruitninja.planning.system import SwingPlannerSystem
+
+    plan_swing = _planner(ninja, solver)
+    request = _request(ninja, 7)
+    swing = plan_swing(request)
+    assert swing.success, swing.message
+    cut = swing.cuts[0]
+    now = swing.start_time_s + 0.6 * (cut.time_s - swing.start_time_s)
+    twin = dataclasses.replace(request.prediction, fruit_id=9,
+                               position_W=request.prediction.position_W + np.array([0.01, 0.0, 0.0]))
+    assert cut.aims_at(twin) and not cut.aims_at(dataclasses.replace(
+        twin, position_W=twin.position_W + np.array([0.0, 0.5, 0.0])))
+    moving = _mid_swing(ninja, request, swing, now, twin)
+    again = plan_swing(moving)
+    assert 9 not in again.under_way_strikes, again.message
+    snapshot = {request.prediction.fruit_id: request.prediction, 9: twin}
+    stop = dataclasses.replace(again, success=False, purpose="stop", cuts=())
+    assert SwingPlannerSystem._carried_on_cut(stop, swing, snapshot, set(), now) == cut
+    bomb = dataclasses.replace(twin, is_bomb=True)
+    struck = plan_swing(dataclasses.replace(moving, predictions=(request.prediction, bomb)))
+    assert struck.under_way_strikes == (9,), struck.message
+
+
 def test_a_slice_leaves_its_pieces_path_to_the_planner_for_a_while(ninja):
     """When a fruit in view is sliced, the planner system keeps the path its last plan predicted for it,
     re-referenced at the slice, as the pieces' path (``fallen_pieces``) for ``PIECES_HORIZON_S``, and the

@@ -47,6 +47,13 @@ RAY_REFIT_ITERATIONS = 2
 """Steps of the along-ray fit with noisy depth, from the pushed-back mean. Rendered fruit under the D415
 model: two steps land where four do (median error 6.3 mm)."""
 
+MIN_RAY_WEIGHT_SHARE = 0.3
+"""A blob's along-ray fit must give at least this share of its pixels their weight (the rays meeting its
+sphere away from the limb), or the blob is no detection. A cap at the far end of the depth range, or a blob
+half hidden, can pull a noisy fit off to where no ray meets the sphere: in one wave episode 9% of the blobs,
+16 of them passed as detections with about 1 mm sigma, 0.2–0.3 m from any object, where a newly launched
+fruit's track picked one up and drifted off its fruit."""
+
 CONVERGED_STEP_M = 1e-3
 """A blob's sphere fit stops once its centre moved less than this (m, per axis) in one iteration. Without
 noise the points lie on the sphere and Gauss–Newton converges quadratically: after a 1 mm step the next
@@ -615,7 +622,11 @@ class SphereDetector:
                 centres = centres + solve(normal + across, gradient)
         variance = squares / np.maximum(weights - 3.0, 1.0)
         covariance = inverse @ (squared_weights * variance[:, None, None] + across) @ inverse
-        return centres, covariance, np.sqrt(squares / np.maximum(weights, 1e-9))
+        rms = np.sqrt(squares / np.maximum(weights, 1e-9))
+        # A fit most of whose rays miss its sphere or graze its limb measured nothing: its residuals and
+        # covariance would come out near zero, and such a detection would outweigh every good one in a track.
+        rms[weights < MIN_RAY_WEIGHT_SHARE * sums.pixels] = np.inf
+        return centres, covariance, rms
 
     def _split_crowded(self, blob: np.ndarray, border: np.ndarray, bomb: np.ndarray, kind: np.ndarray,
                        confidence: np.ndarray, roundness: np.ndarray, mean: np.ndarray, sums: BlobSums,

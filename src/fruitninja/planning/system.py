@@ -56,10 +56,6 @@ KNOCK_VELOCITY_RADPS = 0.3
 
 KNOCK_REPLAN_INTERVAL_S = 0.1
 
-CARRY_ON_TOLERANCE = 2.0
-"""A swing in progress carries on when a re-plan gives its next cut up while the fruit is predicted within
-this many of its radii of where that cut aims: the re-plans after it bend the swing onto the fruit."""
-
 PIECES_HORIZON_S = 2.0
 """The pieces of a sliced fruit are kept clear of by the resting blade for this long (s) after the slice."""
 
@@ -291,8 +287,9 @@ class SwingPlannerSystem(CollectableLeafSystem):
         """The next cut of the swing ``moving`` (in progress or about to start), when the re-plan ``plan``
         should let that swing carry on: the re-plan does not cut that fruit (it found no way to, or
         preferred others) and neither dodges, nor waits for a surer prediction, nor readies for that fruit
-        (moves to the ready pose of a cut of it, to commit later), and the fruit is still
-        predicted within ``CARRY_ON_TOLERANCE`` of its radius of where that cut aims (None otherwise). A
+        (moves to the ready pose of a cut of it, to commit later), nor keeps off an object the swing
+        is predicted to strike (``SwingPlan.under_way_strikes``), and the fruit is still
+        predicted where that cut aims (``PlannedCut.aims_at``) (None otherwise). A
         swing about to cut (within ``CARRY_ON_COMMITTED_S``) is worth more than a new plan that gives the
         cut up for others; the fruit after it are planned for once it is done.
 
@@ -300,7 +297,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         new id: the fruit is then whichever prediction in view passes nearest that cut, and when none is in
         view and the fruit was not cut (``cut_ids``), its flight is still the one the swing was planned for.
         """
-        if plan.purpose in ("dodge", "wait") or moving is None or not moving.success:
+        if plan.purpose in ("dodge", "wait") or plan.under_way_strikes or moving is None or not moving.success:
             return None
         upcoming = [c for c in moving.cuts if c.time_s > start_s]
         if not upcoming:
@@ -318,9 +315,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
             fruit = [p for p in snapshot.values() if not p.is_bomb]
             if not fruit:
                 return cut
-            prediction = min(fruit, key=lambda p: float(np.linalg.norm(p.position_at(cut.time_s) - cut.point_W)))
-        offset = float(np.linalg.norm(prediction.position_at(cut.time_s) - cut.point_W))
-        return cut if offset <= CARRY_ON_TOLERANCE * prediction.radius_m else None
+            prediction = min(fruit, key=cut.aim_offset_m)
+        return cut if cut.aims_at(prediction) else None
 
     def _fallen_pieces(self, context: Context, schedule: Schedule,
                        t: float) -> tuple[tuple[FruitPrediction, ...], bool]:

@@ -12,6 +12,10 @@ import numpy as np
 GRAVITY_W = np.array([0.0, 0.0, -9.81])
 """Gravitational acceleration in W (m/s²); the dojo plant uses the same value."""
 
+SAME_FRUIT_TOLERANCE = 2.0
+"""A prediction whose centre passes within this many of its radii of where a planned cut aims, at the cut's
+time, is taken for the fruit of that cut: perception may track one fruit twice or again under a new id."""
+
 
 @dataclass(frozen=True)
 class FruitPrediction:
@@ -92,6 +96,15 @@ class PlannedCut:
     # The arm's configuration (rad) and joint velocity (rad/s) at the cut: a re-plan starts from them.
     q: np.ndarray | None = None
     qdot: np.ndarray | None = None
+
+    def aim_offset_m(self, prediction: FruitPrediction) -> float:
+        """How far (m) ``prediction``'s centre is predicted from where this cut aims, at the cut's time."""
+        return float(np.linalg.norm(prediction.position_at(self.time_s) - self.point_W))
+
+    def aims_at(self, prediction: FruitPrediction) -> bool:
+        """Whether ``prediction`` is taken for this cut's fruit (within ``SAME_FRUIT_TOLERANCE`` of its radius
+        of where the cut aims, at the cut's time), whatever its id."""
+        return self.aim_offset_m(prediction) <= SAME_FRUIT_TOLERANCE * prediction.radius_m
 
     def summary(self) -> dict:
         """The cut as plain JSON-ready values."""
@@ -204,6 +217,10 @@ class SwingPlan:
     # The cut the pose this swing comes to rest at was chosen for (a ready pose), None when it rests anywhere
     # else; the plan made there tries that cut first.
     ready_cut: ReadyCut | None = None
+    # The objects in view (the planner's ids) the swing under way was predicted to strike before its next
+    # cut, which this plan's motion (a new swing, a stop or a dodge) keeps off: the swing under way is not
+    # carried on in its place. Empty when the swing under way strikes nothing (or there is none).
+    under_way_strikes: tuple[int, ...] = ()
 
     @property
     def fruit_ids(self) -> tuple[int, ...]:

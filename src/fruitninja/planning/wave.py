@@ -286,6 +286,8 @@ class WavePlanner:
             under_way = self._dodge_under_way(problem)
             if under_way is not None and (under_way.clear or not self._ending_harm(problem) < under_way):
                 plan = self._keep_dodging(problem, plan)
+        if aimed_at:
+            self._note_strikes_avoided(problem, plan, aimed_at)
         plan.solve_time_s = time.perf_counter() - started
         plan.attempts = problem.attempts
         return plan
@@ -500,6 +502,45 @@ class WavePlanner:
         plan.replan_at_s = problem.consult_for(problem.request.previous.end_time_s)
         return plan
 
+    def _sweep_of(self, plan: SwingPlan, from_s: float) -> tuple[BladeSweep, np.ndarray]:
+        """The blade along ``plan``'s trajectory from sim time ``from_s`` (s) to its end, and the joint
+        positions (rad) it ends at."""
+        duration = plan.end_time_s - plan.start_time_s
+        local = np.append(np.arange(max(from_s - plan.start_time_s, 0.0), duration, SAMPLE_SPACING_S), duration)
+        q = plan.trajectory.vector_values(local).T
+        rotations, origins = self.ninja.katana_poses(q)
+        return BladeSweep(plan.start_time_s + local, rotations, origins), q[-1]
+
+    def _note_strikes_avoided(self, problem: PlanningRound, plan: SwingPlan, aimed_at: frozenset[int]) -> None:
+        """Record in ``plan`` (``under_way_strikes``) the objects in view that the rest of the swing under way
+        is predicted to strike (its blade meeting them, not just passing within the margin; a fruit passing
+        where one of its cuts aims is taken for that cut's fruit) and that ``plan``'s own motion cuts or does
+        not touch: such a swing is not carried on in place of ``plan`` (a fruit rising into it would be bumped
+        and knock the arm past its speed limits, see ``system``)."""
+        previous = problem.request.previous
+        if plan.trajectory is None or previous is None or previous.trajectory is None:
+            return
+        under_way, _ = self._sweep_of(previous, problem.now_s)
+        upcoming = [c for c in previous.cuts if c.time_s > problem.now_s]
+        # A fruit tracked twice (or again under a new id) is met where the swing aims: that is its cut.
+        struck = [o for o in problem.objects
+                  if o.fruit_id not in aimed_at and not o.fallen_pieces
+                  and (o.is_bomb or not any(c.aims_at(o) for c in upcoming))
+                  and np.any(self.clearance.gaps(under_way, o) <= 0.0)]
+        if not struck:
+            return
+        own, _ = self._sweep_of(plan, plan.start_time_s)
+        cut = {c.fruit_id for c in plan.cuts}
+        avoided = tuple(sorted(o.fruit_id for o in struck
+                               if o.fruit_id in cut or not np.any(self.clearance.gaps(own, o) <= 0.0)))
+        if avoided:
+            plan.under_way_strikes = avoided
+            motion = {"swing": "new swing", "ready": "move to a ready pose"}.get(plan.purpose, plan.purpose)
+            cutting = sum(i in cut for i in avoided)
+            verb = "cuts" if cutting == len(avoided) else "keeps off" if not cutting else "cuts or keeps off"
+            plan.message = (f"the swing under way would strike {problem.describe(list(avoided))}, which this "
+                            f"{motion} {verb} ({plan.message})")
+
     def _dodge_under_way(self, problem: PlanningRound) -> Harm | None:
         """How the rest of the dodge under way, and the pose it ends at, come to the objects in view (``CLEAR``
         when the blade keeps clear of all of them); None when the arm is not dodging."""
@@ -507,12 +548,8 @@ class WavePlanner:
         if (problem.start.resting or previous is None or previous.purpose != "dodge" or previous.trajectory is None
                 or previous.end_time_s <= problem.now_s):
             return None
-        duration = previous.end_time_s - previous.start_time_s
-        local = np.append(np.arange(problem.now_s - previous.start_time_s, duration, SAMPLE_SPACING_S), duration)
-        q = previous.trajectory.vector_values(local).T
-        rotations, origins = self.ninja.katana_poses(q)
-        sweeps = [BladeSweep(previous.start_time_s + local, rotations, origins),
-                  BladeSweep.resting(self.ninja, q[-1], previous.end_time_s)]
+        sweep, end_q = self._sweep_of(previous, problem.now_s)
+        sweeps = [sweep, BladeSweep.resting(self.ninja, end_q, previous.end_time_s)]
         too_close = frozenset(o.fruit_id for o in problem.objects
                               if any(self.clearance.collides(sweep, o) for sweep in sweeps))
         return self.clearance.harm(sweeps, problem.objects, too_close) if too_close else CLEAR
