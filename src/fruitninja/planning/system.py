@@ -288,8 +288,8 @@ class SwingPlannerSystem(CollectableLeafSystem):
         should let that swing carry on: the re-plan does not cut that fruit (it found no way to, or
         preferred others) and neither dodges, nor waits for a surer prediction, nor readies for that fruit
         (moves to the ready pose of a cut of it, to commit later), nor keeps off an object the swing
-        is predicted to strike (``SwingPlan.under_way_strikes``), and the fruit is still
-        predicted where that cut aims (``PlannedCut.aims_at``) (None otherwise). A
+        is predicted to strike (``SwingPlan.under_way_strikes``), and the fruit is still predicted where
+        that cut aims, by ``PlannedCut.aims_at`` (None otherwise). A
         swing about to cut (within ``CARRY_ON_COMMITTED_S``) is worth more than a new plan that gives the
         cut up for others; the fruit after it are planned for once it is done.
 

@@ -217,8 +217,8 @@ class SwingPlan:
     # The cut the pose this swing comes to rest at was chosen for (a ready pose), None when it rests anywhere
     # else; the plan made there tries that cut first.
     ready_cut: ReadyCut | None = None
-    # The objects in view (the planner's ids) the swing under way was predicted to strike before its next
-    # cut, which this plan's motion (a new swing, a stop or a dodge) keeps off: the swing under way is not
+    # The objects in view (the planner's ids) the rest of the swing under way was predicted to strike, which
+    # this plan's motion (a new swing, a stop or a dodge) cuts or keeps off: the swing under way is not
     # carried on in its place. Empty when the swing under way strikes nothing (or there is none).
     under_way_strikes: tuple[int, ...] = ()
 
