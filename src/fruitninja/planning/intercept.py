@@ -90,6 +90,15 @@ PARTNER_PLANE_M = 0.015
 swing met it just before this cut, so the swing into the cut is the one that cuts it), the partner's centre
 PARTNER_INSET_M (m) inside the blade's cutting span and within PARTNER_PLANE_M (m) of the blade's plane."""
 
+TOUCH_TOLERANCE_M = 0.003
+PLANE_TOLERANCE_M = 0.01
+"""The cut configuration puts the fruit centre within TOUCH_TOLERANCE_M (m) of touching the edge and within
+PLANE_TOLERANCE_M (m) of the blade's plane."""
+
+PAIR_CHECK_SLACK_M = 1e-3
+"""A paired cut state is solved only when the two centres could lie as its constraints ask, to this (m):
+far more than the solver's feasibility tolerance, so a pair it rules out is one the solver could not meet."""
+
 CUT_TIME_GRID_S = 0.01
 """Cut times are tried on this grid of sim time (s)."""
 
@@ -434,9 +443,11 @@ class CutStateSolver:
         prog = ik.get_mutable_prog()
         prog.AddBoundingBoxConstraint(ninja.q_lower + JOINT_LIMIT_MARGIN, ninja.q_upper - JOINT_LIMIT_MARGIN, q)
         touch_x = ninja.blade.edge_x + radius_m
+        if also is not None and not self._pair_fits_blade(p_cut, radius_m, edge_direction_W, also):
+            return None
         ik.AddPositionConstraint(ninja.world_frame, p_cut, ninja.katana_frame,
-                                 [touch_x - 0.003, BLADE_REGION_Y_K[0], -0.01],
-                                 [touch_x + 0.003, BLADE_REGION_Y_K[1], 0.01])
+                                 [touch_x - TOUCH_TOLERANCE_M, BLADE_REGION_Y_K[0], -PLANE_TOLERANCE_M],
+                                 [touch_x + TOUCH_TOLERANCE_M, BLADE_REGION_Y_K[1], PLANE_TOLERANCE_M])
         if also is not None:
             # The partner (``also``: its centre and radius) just met by the edge, in the blade's plane.
             partner_x = ninja.blade.edge_x + also[1]
@@ -459,6 +470,36 @@ class CutStateSolver:
             if np.allclose(guess, ninja.home_q):
                 break
         return None
+
+    @staticmethod
+    def _pair_fits_blade(p_cut: np.ndarray, radius_m: float, edge_direction_W: np.ndarray,
+                         also: tuple[np.ndarray, float]) -> bool:
+        """Whether any blade pose could meet the paired cut's position and edge constraints at all
+        (``_solve_cut_ik`` with a partner ``also``: its centre, m, W, and radius, m): False rules the solve out
+        before it is tried (most paired solves fail, and a failing one costs several times a good one).
+
+        In K the offset d from the fruit's centre to the partner's has its x (along the edge normal) within
+        the two touch constraints' window, and its y and z within the blade's span and plane; the edge normal
+        x_K lies within ``EDGE_CONE_DEG`` of ``edge_direction_W``, so d·x_K can only take the values between
+        |d|·cos(θ ± cone), θ the angle between d and that direction. Necessary conditions only: True says
+        nothing of whether the arm reaches."""
+        offset = np.asarray(also[0], dtype=float) - np.asarray(p_cut, dtype=float)
+        lowest = also[1] - radius_m - PARTNER_DEPTH_M[1] - TOUCH_TOLERANCE_M - PAIR_CHECK_SLACK_M
+        highest = also[1] - radius_m - PARTNER_DEPTH_M[0] + TOUCH_TOLERANCE_M + PAIR_CHECK_SLACK_M
+        along_blade = BLADE_REGION_Y_K[1] - BLADE_REGION_Y_K[0] - PARTNER_INSET_M
+        across_plane = PARTNER_PLANE_M + PLANE_TOLERANCE_M
+        farthest = np.sqrt(along_blade**2 + across_plane**2 + max(lowest**2, highest**2)) + PAIR_CHECK_SLACK_M
+        distance = float(np.linalg.norm(offset))
+        if distance > farthest:
+            return False
+        if distance < 1e-9:
+            return lowest <= 0.0 <= highest
+        direction = np.asarray(edge_direction_W, dtype=float)
+        angle = float(np.arccos(np.clip(offset @ direction / (distance * np.linalg.norm(direction)), -1.0, 1.0)))
+        cone = np.radians(EDGE_CONE_DEG)
+        least = distance * np.cos(min(angle + cone, np.pi))
+        most = distance * np.cos(max(angle - cone, 0.0))
+        return most >= lowest and least <= highest
 
     def _push_bounds(self, q: np.ndarray, p_KC: np.ndarray, edge_W: np.ndarray, blade_mass: float,
                      requirement: CutRequirement) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,71 @@
+"""scripts/arcade_ceiling.py: the joints' least move times and the longest chain of cuts."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fruitninja.planning.motion import MotionLimits
+
+_SPEC = importlib.util.spec_from_file_location(
+    "arcade_ceiling", Path(__file__).resolve().parents[1] / "scripts" / "arcade_ceiling.py")
+ceiling = importlib.util.module_from_spec(_SPEC)
+sys.modules.setdefault("arcade_ceiling", ceiling)  # its dataclasses look their module up
+_SPEC.loader.exec_module(ceiling)
+
+
+def _reachable_in(dq: float, v0: float, v1: float, v_limit: float, a_limit: float, duration: float) -> bool:
+    """Brute force: whether a motion of ``duration`` s whose acceleration each step is +a_limit, 0 or -a_limit
+    (speed kept within ``v_limit``) moves dq from v0 to v1 (to within a speed step and 5 mm): the least and
+    most displacement that reaches each speed of the grid, stepped forward."""
+    steps = 600
+    dt = duration / steps
+    step_speed = a_limit * dt
+    speeds = np.arange(-v_limit, v_limit + 1e-12, step_speed)
+    lowest = np.full(len(speeds), np.inf)
+    highest = np.full(len(speeds), -np.inf)
+    start = int(np.argmin(np.abs(speeds - v0)))
+    lowest[start] = highest[start] = 0.0
+    for _ in range(steps):
+        new_low, new_high = np.full_like(lowest, np.inf), np.full_like(highest, -np.inf)
+        for shift in (-1, 0, 1):
+            source = np.arange(max(0, -shift), min(len(speeds), len(speeds) - shift))
+            target = source + shift
+            move = 0.5 * (speeds[source] + speeds[target]) * dt
+            new_low[target] = np.minimum(new_low[target], lowest[source] + move)
+            new_high[target] = np.maximum(new_high[target], highest[source] + move)
+        lowest, highest = new_low, new_high
+    end = int(np.argmin(np.abs(speeds - v1)))
+    return bool(lowest[end] - 0.005 <= dq <= highest[end] + 0.005)
+
+
+@pytest.mark.parametrize(("dq", "v0", "v1"), [(1.0, 0.0, 0.0), (2.0, 0.5, -0.5), (-0.4, 1.0, 1.0), (0.1, 1.4, 0.0)])
+def test_the_least_move_time_is_the_least(dq, v0, v1):
+    """No motion within the limits is quicker than ``joint_move_times_s``, and one takes barely longer."""
+    v_limit, a_limit = 1.5, 6.0
+    least = float(ceiling.joint_move_times_s(dq, v0, v1, v_limit, a_limit))
+    assert np.isfinite(least) and least > 0.0
+    assert _reachable_in(dq, v0, v1, v_limit, a_limit, 1.02 * least + 0.005)
+    assert not _reachable_in(dq, v0, v1, v_limit, a_limit, 0.95 * least - 0.005)
+
+
+def test_the_longest_chain_takes_one_cut_per_fruit_and_only_reachable_steps(ninja):
+    """Three fruit: two whose cuts the arm can reach one after the other, a third too far from both in too
+    little time; a fruit offered twice is cut once."""
+    limits = MotionLimits.for_arm(ninja, 0.9)
+    home = ninja.home_q
+    still = np.zeros(7)
+    near = home + np.array([0.3, 0, 0, 0, 0, 0, 0])
+    far = home + np.array([-2.0, 0, 0, 0, 0, 0, 0])
+    options = [ceiling.CutOption(0, 1.0, home.copy(), still), ceiling.CutOption(0, 1.5, home.copy(), still),
+               ceiling.CutOption(1, 1.6, near, still), ceiling.CutOption(2, 1.7, far, still)]
+    chain = ceiling.longest_chain(sorted(options, key=lambda o: o.time_s), home, {0: 0.0, 1: 0.0, 2: 0.0}, limits)
+    assert [(o.fruit_id, o.time_s) for o in chain] in ([(0, 1.0), (1, 1.6)], [(0, 1.5), (1, 1.6)])
+    late = ceiling.longest_chain(options, home, {0: 0.0, 1: 1.59, 2: 0.0}, limits)
+    assert [o.fruit_id for o in late] == [0, 1]  # fruit 1 reached from fruit 0's cut, not from rest
+    alone = ceiling.longest_chain(options[3:], home, {2: 0.0}, limits)
+    assert [o.fruit_id for o in alone] == [2]
