@@ -175,7 +175,7 @@ def _write_json(path: Path, value) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+    parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="wave-3,wave-5", help="comma-separated wave scenarios (built-in "
                         "names or YAML files); default: wave-3,wave-5")
@@ -202,6 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, OSError) as error:
         print(f"arcade_ceiling: --scenario: {error}", file=sys.stderr)
         return 2
+    if args.out:
+        try:
+            Path(args.out).mkdir(parents=True, exist_ok=True)
+            tempfile.TemporaryFile(dir=args.out).close()
+        except OSError as error:
+            print(f"arcade_ceiling: --out: cannot write to {args.out}: {error.strerror or error}", file=sys.stderr)
+            return 2
     report = {"options": vars(args), "scenarios": {}}
     for name, base in scenarios.items():
         ninja = shared_ninja_model(base.sim.official_arm_model, base.sim.arm_limits)
