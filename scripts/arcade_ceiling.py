@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,8 +33,9 @@ import numpy as np
 
 from fruitninja.bench.arcade import episode_scenario
 from fruitninja.cutting import cut_requirements
+from fruitninja.files import OutputPathError, atomic_write_text, check_writable_dir
 from fruitninja.launcher import plan_launches
-from fruitninja.planning.intercept import EDGE_ANGLE_MARGIN_DEG, CutStateSolver
+from fruitninja.planning.intercept import CUT_TIME_GRID_S, EDGE_ANGLE_MARGIN_DEG, CutStateSolver
 from fruitninja.planning.motion import MotionLimits
 from fruitninja.resources import shared_ninja_model
 from fruitninja.scenario import scenario_from_options
@@ -94,7 +93,7 @@ def cut_options(launches, solver: CutStateSolver, requirements, references, time
         prediction = launch.prediction()
         requirement = requirements.for_prediction(prediction)
         times, _ = solver.score_cut_times(prediction, requirement, launch.launch_time_s + seen_after_s, latest_s)
-        stride = max(1, round(time_step_s / 0.01))
+        stride = max(1, round(time_step_s / CUT_TIME_GRID_S))
         for time_s in times[::stride]:
             for reference in references:
                 cut = solver.solve(prediction, requirement, float(time_s), reference)
@@ -167,13 +166,6 @@ def episode_ceiling(scenario, ninja, solver, requirements, references, time_step
             "chain": [{"fruit_id": o.fruit_id, "time_s": round(o.time_s, 3)} for o in chain]}
 
 
-def _write_json(path: Path, value) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as handle:
-        json.dump(value, handle, indent=1)
-    os.replace(handle.name, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -204,10 +196,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.out:
         try:
-            Path(args.out).mkdir(parents=True, exist_ok=True)
-            tempfile.TemporaryFile(dir=args.out).close()
-        except OSError as error:
-            print(f"arcade_ceiling: --out: cannot write to {args.out}: {error.strerror or error}", file=sys.stderr)
+            check_writable_dir(args.out, ("ceiling.json",))
+        except OutputPathError as error:
+            print(f"arcade_ceiling: --out: {error}", file=sys.stderr)
             return 2
     report = {"options": vars(args), "scenarios": {}}
     for name, base in scenarios.items():
@@ -229,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: seeds {args.seed}-{args.seed + args.trials - 1}: ceiling about {ceiling} of {fruit} fruit "
               f"({share})", flush=True)
     if args.out:
-        _write_json(Path(args.out) / "ceiling.json", report)
+        atomic_write_text(Path(args.out) / "ceiling.json", json.dumps(report, indent=1))
         print(f"wrote {Path(args.out) / 'ceiling.json'}")
     return 0
 

@@ -437,14 +437,14 @@ class CutStateSolver:
 
         The cut state is the moment of first contact, where the cutting rule judges the cut.
         """
+        if also is not None and not self._pair_fits_blade(p_cut, radius_m, edge_direction_W, also):
+            return None
         ninja = self.ninja
         ik = InverseKinematics(ninja.plant, with_joint_limits=False)
         q = ik.q()
         prog = ik.get_mutable_prog()
         prog.AddBoundingBoxConstraint(ninja.q_lower + JOINT_LIMIT_MARGIN, ninja.q_upper - JOINT_LIMIT_MARGIN, q)
         touch_x = ninja.blade.edge_x + radius_m
-        if also is not None and not self._pair_fits_blade(p_cut, radius_m, edge_direction_W, also):
-            return None
         ik.AddPositionConstraint(ninja.world_frame, p_cut, ninja.katana_frame,
                                  [touch_x - TOUCH_TOLERANCE_M, BLADE_REGION_Y_K[0], -PLANE_TOLERANCE_M],
                                  [touch_x + TOUCH_TOLERANCE_M, BLADE_REGION_Y_K[1], PLANE_TOLERANCE_M])
