@@ -728,3 +728,31 @@ def test_a_slice_leaves_its_pieces_path_to_the_planner_for_a_while(ninja):
     np.testing.assert_allclose(pieces.position_at(1.0), fruit.position_at(1.0), atol=1e-9)
     simulator.AdvanceTo(slice_s + PIECES_HORIZON_S + 0.1)
     assert not system.schedule(context).fallen_pieces
+
+
+def test_the_edge_up_rest_pose_holds_the_katana_where_home_does_with_its_edge_up(ninja):
+    """``planner.rest_pose: edge-up`` keeps the katana where home holds it, along the same line, its edge
+    turned up instead of down."""
+    from fruitninja.models import EDGE_UP_Q, HOME_Q
+
+    home, up = ninja.katana_pose(HOME_Q), ninja.katana_pose(EDGE_UP_Q)
+    assert np.linalg.norm(up.translation() - home.translation()) < 0.01
+    assert home.rotation().matrix()[:, 0] @ [0.0, 0.0, 1.0] < -0.95  # home's edge faces down
+    assert up.rotation().matrix()[:, 0] @ [0.0, 0.0, 1.0] > 0.95
+    assert up.rotation().matrix()[:, 1] @ home.rotation().matrix()[:, 1] > 0.99  # the blade along the same line
+
+
+@pytest.mark.parametrize("solver", ["kto", "paper-kto"])
+def test_an_episode_starts_the_arm_where_its_planner_rests(solver):
+    """Our planners start and rest at ``planner.rest_pose``; the paper's at its home whatever the setting.
+    From the edge-up pose our planner still slices the paper's fruit."""
+    from fruitninja.episode import build_episode
+    from fruitninja.models import EDGE_UP_Q, HOME_Q
+
+    episode = build_episode(oracle_scenario(f"planner: {{solver: {solver}, rest_pose: edge-up}}"))
+    plant = episode.dojo.plant
+    start_q = plant.GetPositions(plant.GetMyContextFromRoot(episode.simulator.get_context()), episode.dojo.arm)
+    np.testing.assert_allclose(start_q, HOME_Q if solver.startswith("paper-") else EDGE_UP_Q, atol=1e-9)
+    if solver == "kto":
+        episode.advance_to(episode.scenario.sim.duration_s)
+        assert episode.result().score()["sliced"] == 1, episode.result().fruits

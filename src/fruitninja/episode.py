@@ -33,7 +33,7 @@ from fruitninja.perception.camera import RigCamera
 from fruitninja.perception.oracle import OraclePredictor
 from fruitninja.perception.source import add_prediction_source
 from fruitninja.planning.ninja import NinjaModel
-from fruitninja.planning.registry import make_planner
+from fruitninja.planning.registry import make_planner, rest_q
 from fruitninja.planning.system import SwingPlannerSystem
 from fruitninja.planning.types import OUT_OF_REACH, CutEvent, SkippedFruit, SwingPlan
 from fruitninja.replay import (
@@ -497,7 +497,7 @@ def make_swing_planner(scenario: Scenario, ninja: NinjaModel, launches: list[Lau
                      if scenario.perception.oracle else None)
     return SwingPlannerSystem(
         make_planner(scenario.planner.solver, ninja, scenario.planner, cut_requirements(scenario)),
-        ninja.home_q, scenario.planner, latest_cut_s=scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S,
+        rest_q(scenario.planner), scenario.planner, latest_cut_s=scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S,
         paper_targets=paper_targets, controller=scenario.controller)
 
 
@@ -647,7 +647,7 @@ class Episode:
         root_context = self.simulator.get_mutable_context()
         root_context.SetTime(0.0)
         self.diagram.SetDefaultContext(root_context)
-        _set_initial_state(self.dojo, self.ninja, root_context)
+        _set_initial_state(self.dojo, scenario, root_context)
         if isinstance(source, OraclePredictor):
             source.set_launches(source.GetMyMutableContextFromRoot(root_context), launches)
         for system in self.diagram.GetSystems():
@@ -797,7 +797,7 @@ def build_episode(scenario: Scenario, command: ArmCommand | None = None) -> Epis
 
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    _set_initial_state(dojo, ninja, simulator.get_mutable_context())
+    _set_initial_state(dojo, scenario, simulator.get_mutable_context())
     display = (ReplayCutDisplay(meshcat, dojo.scene_graph, period_s=replay_frame_period_s(dt))
                if meshcat is not None else None)
     monitor = CutMonitor(dojo=dojo, ninja=ninja, config=scenario.cutting, time_step_s=dt, log=cut_log,
@@ -810,10 +810,11 @@ def build_episode(scenario: Scenario, command: ArmCommand | None = None) -> Epis
                    wall_time_s=time.perf_counter() - started, predictions=predictions)
 
 
-def _set_initial_state(dojo: Dojo, ninja: NinjaModel, root_context: Context) -> None:
-    """The arm at home, every object and piece body parked until its launch."""
+def _set_initial_state(dojo: Dojo, scenario: Scenario, root_context: Context) -> None:
+    """The arm at rest where its planner keeps it (``registry.rest_q``), every object and piece body parked
+    until its launch."""
     plant_context = dojo.plant.GetMyMutableContextFromRoot(root_context)
-    dojo.plant.SetPositions(plant_context, dojo.arm, ninja.home_q)
+    dojo.plant.SetPositions(plant_context, dojo.arm, rest_q(scenario.planner))
     park_everything(dojo, plant_context)
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_load_data, yaml_load_typed
 
 from fruitninja.catalogue import BOMB_KIND, FRUIT_COLORS, ObjectSpec, fruit_kind_names, object_spec
-from fruitninja.models import ARM_LIMITS, MAX_BLADE_REACH_M, SHOULDER_W, home_katana_origin_W
+from fruitninja.models import ARM_LIMITS, MAX_BLADE_REACH_M, REST_POSES, SHOULDER_W, home_katana_origin_W
 from fruitninja.perception.config import CameraConfig, PerceptionConfig, default_cameras, validate_perception
 from fruitninja.validation import ScenarioError, check_document, check_fields, setting, shown
 
@@ -139,6 +139,10 @@ class PlannerConfig:
     """How swings are planned and when they may start."""
 
     solver: str = setting("kto", choices=SOLVER_NAMES)
+    # Where our planners (ik, kto) keep the arm at rest, and where the episode starts it: "home" (the paper's
+    # pose, the edge facing down) or "edge-up" (the katana at the same place, its edge turned up, so that a
+    # swing into a falling fruit need not turn the blade over first). The paper's planners always use home.
+    rest_pose: str = setting("home", choices=tuple(REST_POSES))
     # A plan asked at sim time t cannot move the arm before t + latency_s: a fixed budget charged in
     # simulated time, so the same scenario gives the same episode on any machine load. Plans whose measured
     # solve time exceeds it are flagged "late" (and still charged the budget).

@@ -34,25 +34,27 @@ class JointReference:
     ports; ``apply(root_context, action, period_s)`` turns one action into the next control step's motion.
     """
 
-    def __init__(self, ninja: NinjaModel, time_step_s: float):
+    def __init__(self, ninja: NinjaModel, time_step_s: float, start_q: np.ndarray | None = None):
         self.nq = ninja.num_joints
         self.v_max = ninja.v_max.copy()
         self.a_max = ACCELERATION_HEADROOM * ACCELERATION_LIMITS
         self.lower = ninja.q_lower + REFERENCE_LIMIT_MARGIN
         self.upper = ninja.q_upper - REFERENCE_LIMIT_MARGIN
-        self.home_q = ninja.home_q.copy()
+        # Where the arm rests when an episode starts (rad; default home): the reference starts there, at rest.
+        self.start_q = ninja.home_q.copy() if start_q is None else np.asarray(start_q, dtype=float).copy()
         self.time_step_s = time_step_s
         self._integrator: LinearSystem | None = None
         self._acceleration: ConstantVectorSource | None = None
 
     def add_to(self, builder: DiagramBuilder) -> tuple:
-        """Add the reference (at rest at home) to ``builder``; return its desired-state and acceleration ports."""
+        """Add the reference (at rest at ``start_q``) to ``builder``; return its desired-state and acceleration
+        ports."""
         n, h = self.nq, self.time_step_s
         eye, zero = np.eye(n), np.zeros((n, n))
         # x = (q, v), u = a: x⁺ = (q + h·v + ½h²·a, v + h·a), exact for an acceleration held over the step.
         integrator = LinearSystem(A=np.block([[eye, h * eye], [zero, eye]]), B=np.vstack([0.5 * h * h * eye, h * eye]),
                                   C=np.eye(2 * n), D=np.zeros((2 * n, n)), time_period=h)
-        integrator.configure_default_state(np.concatenate([self.home_q, np.zeros(n)]))
+        integrator.configure_default_state(np.concatenate([self.start_q, np.zeros(n)]))
         self._integrator = builder.AddNamedSystem("joint_reference", integrator)
         self._acceleration = builder.AddNamedSystem("reference_acceleration", ConstantVectorSource(np.zeros(n)))
         builder.Connect(self._acceleration.get_output_port(), self._integrator.get_input_port())

@@ -34,6 +34,7 @@ from fruitninja.episode import Episode, build_episode, limit_violations
 from fruitninja.models import MAX_BLADE_REACH_M, SHOULDER_W
 from fruitninja.perception.camera import add_rgbd_camera
 from fruitninja.perception.oracle import OraclePredictor
+from fruitninja.planning.registry import rest_q
 from fruitninja.planning.types import CutEvent, FruitPrediction
 from fruitninja.resources import release_diagram, shared_ninja_model
 from fruitninja.scenario import Scenario, load_scenario, validate
@@ -88,7 +89,7 @@ class FruitNinjaEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": round(1.0 / config.control_period_s)}
         self._scenario = base
         self._ninja = shared_ninja_model(base.sim.official_arm_model)
-        self._reference = JointReference(self._ninja, base.sim.time_step_s)
+        self._reference = JointReference(self._ninja, base.sim.time_step_s, start_q=rest_q(base.planner))
         self._steps_per_control = round(config.control_period_s / base.sim.time_step_s)
         self.action_space = spaces.Box(-1.0, 1.0, (self._ninja.num_joints,), np.float32)
         self.observation_space = observation_space(config, base)

@@ -21,6 +21,7 @@ from fruitninja.envs.config import EnvConfig
 from fruitninja.envs.observations import cut_event_from_summary, prediction_from_record
 from fruitninja.episode import make_swing_planner
 from fruitninja.planning.ninja import NinjaModel
+from fruitninja.planning.registry import rest_q
 from fruitninja.resources import release_diagram, shared_ninja_model
 from fruitninja.scenario import Scenario
 
@@ -110,7 +111,7 @@ class PlannerPolicy:
         context.SetTime(0.0)
         self._diagram.SetDefaultContext(context)
         self._cut_events: tuple = ()
-        self._feed([], np.concatenate([self._ninja.home_q, np.zeros(self._ninja.num_joints)]))
+        self._feed([], np.concatenate([rest_q(self._scenario.planner), np.zeros(self._ninja.num_joints)]))
         self._simulator.Initialize()
         # Leave the system's output cache on the default schedule (it keys on the schedule's identity).
         self._desired_state.Eval(context)

@@ -40,7 +40,9 @@ from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import JointActuatorIndex, ModelInstanceIndex
 
 __all__ = [
+    "EDGE_UP_Q",
     "HOME_Q",
+    "REST_POSES",
     "IIWA7_JOINT_NAMES",
     "IIWA7_POSITION_LIMITS",
     "IIWA7_TORQUE_LIMITS",
@@ -135,6 +137,13 @@ def arm_limits(name: str = "iiwa7") -> ArmLimits:
 
 #: Home configuration used by the paper [rad].
 HOME_Q: np.ndarray = _frozen([0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0])
+
+#: The katana held where :data:`HOME_Q` holds it, along the same line, its edge turned up (home's faces
+#: down) [rad]: the pose a cut of a falling fruit is nearest to (found by inverse kinematics from home).
+EDGE_UP_Q: np.ndarray = _frozen([-0.946, 0.776, 1.492, -1.627, 2.212, 1.867, -0.638])
+
+#: Resting poses our planners may keep (``planner.rest_pose``), by name.
+REST_POSES: dict[str, np.ndarray] = {"home": HOME_Q, "edge-up": EDGE_UP_Q}
 
 #: Position [m, W] of the joint 2 axis (the shoulder), 0.34 m above the base.
 SHOULDER_W: tuple[float, float, float] = (0.0, 0.0, 0.34)

@@ -150,8 +150,11 @@ class CutStateSolver:
     caller passes; the same fruit and reference give the same cut state.
     """
 
-    def __init__(self, ninja: NinjaModel, limits: MotionLimits, target_blade_speed_mps: float):
+    def __init__(self, ninja: NinjaModel, limits: MotionLimits, target_blade_speed_mps: float,
+                 rest_q: np.ndarray | None = None):
         self.ninja = ninja
+        # Where the arm rests: cut configurations are chosen near it unless the caller names another.
+        self.rest_q = ninja.home_q.copy() if rest_q is None else np.asarray(rest_q, dtype=float)
         self.limits = limits
         self.target_blade_speed_mps = target_blade_speed_mps
         self.v_cut = CUT_VELOCITY_SHARE * limits.v_limit
@@ -165,7 +168,7 @@ class CutStateSolver:
         self._ik_options.SetOption(SnoptSolver.id(), "Major optimality tolerance", IK_OPTIMALITY_TOLERANCE)
         self._lp_solver = ClpSolver()
         self._qp_solver = ClarabelSolver()
-        X_WK_home = ninja.katana_pose(ninja.home_q)
+        X_WK_home = ninja.katana_pose(self.rest_q)
         self._sweet_spot_W = X_WK_home.multiply(np.array([0.0, np.mean(BLADE_REGION_Y_K), 0.0]))
         self._blade_axis_home_W = -X_WK_home.rotation().matrix()[:, 1]
         self._p_home_W = X_WK_home.translation()
@@ -218,12 +221,12 @@ class CutStateSolver:
               reference_q: np.ndarray | None = None, partner: Partner | None = None) -> CutState | None:
         """The cut state at ``t_cut`` (s) that cuts, or the best attempt, or None when nothing reaches.
 
-        The configuration is the one nearest ``reference_q`` (rad; default home) in joint travel time. With
+        The configuration is the one nearest ``reference_q`` (rad; default the resting pose) in joint travel time. With
         a ``partner``, the configuration also has the edge just into that fruit, along the blade's cutting
         span: the swing into the cut meets it just before (a swept cut, which the caller judges along the
         swing).
         """
-        reference_q = self.ninja.home_q if reference_q is None else np.asarray(reference_q, dtype=float)
+        reference_q = self.rest_q if reference_q is None else np.asarray(reference_q, dtype=float)
         p_cut = prediction.position_at(t_cut)
         v_fruit = prediction.velocity_at(t_cut)
         also = None if partner is None else (partner.prediction.position_at(t_cut), partner.prediction.radius_m)
@@ -462,12 +465,12 @@ class CutStateSolver:
         # squared travel times.
         inverse_speed = 1.0 / ninja.v_max
         prog.AddQuadraticErrorCost(np.diag(inverse_speed**2), start_q, q)
-        for initial in (guess, ninja.home_q):
+        for initial in (guess, self.rest_q):
             prog.SetInitialGuess(q, np.clip(initial, ninja.q_lower, ninja.q_upper))
             result = self._snopt.Solve(prog, None, self._ik_options)
             if result.is_success():
                 return result.GetSolution(q)
-            if np.allclose(guess, ninja.home_q):
+            if np.allclose(guess, self.rest_q):
                 break
         return None
 

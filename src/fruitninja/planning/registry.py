@@ -4,6 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
+
+from fruitninja.models import HOME_Q, REST_POSES
 from fruitninja.planning.ninja import NinjaModel
 from fruitninja.planning.types import CutRequirements, PlanRequest, SwingPlan
 from fruitninja.scenario import SOLVER_NAMES, PlannerConfig
@@ -31,3 +34,11 @@ def make_planner(name: str, ninja: NinjaModel, config: PlannerConfig, requiremen
 
         return PaperPlanner(ninja, solver=name.removeprefix("paper-")).plan
     raise ValueError(f"planner.solver must be one of {', '.join(SOLVER_NAMES)}, got {name!r}")
+
+
+def rest_q(config: PlannerConfig) -> np.ndarray:
+    """Where the arm rests for the planner ``config`` names, and where an episode starts it (rad): the paper's
+    planners at its home, ours at ``config.rest_pose``."""
+    if config.solver.startswith("paper-"):
+        return np.array(HOME_Q)
+    return np.array(REST_POSES[config.rest_pose])

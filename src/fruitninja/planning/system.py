@@ -115,7 +115,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
     (tuple of CutEvent; optional); outputs ``desired_state`` (q, v) and ``desired_acceleration`` for the
     arm; abstract state: the ``Schedule``."""
 
-    def __init__(self, plan: Callable[[PlanRequest], SwingPlan], home_q: np.ndarray, config: PlannerConfig,
+    def __init__(self, plan: Callable[[PlanRequest], SwingPlan], rest_q: np.ndarray, config: PlannerConfig,
                  latest_cut_s: float, paper_targets: dict[int, tuple[np.ndarray, float]] | None = None,
                  controller: ControllerConfig | None = None):
         super().__init__()
@@ -124,7 +124,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         self._config = config
         self._latest_cut_s = latest_cut_s
         self._paper_targets = paper_targets or {}
-        self._nq = len(home_q)
+        self._nq = len(rest_q)
         self._held = None  # the last held reference: (swing, held pose, value), a pure function's
         controller = controller or ControllerConfig()
         self._kp = np.asarray(controller.kp, dtype=float)
@@ -132,7 +132,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
         self._predictions_port = self.DeclareAbstractInputPort("predictions", AbstractValue.Make([]))
         self._arm_state_port = self.DeclareVectorInputPort("arm_state", 2 * self._nq)
         self._cut_events_port = self.DeclareAbstractInputPort("cut_events", AbstractValue.Make(()))
-        self._schedule_index = self.DeclareAbstractState(AbstractValue.Make(Schedule(hold_q=np.array(home_q))))
+        self._schedule_index = self.DeclareAbstractState(AbstractValue.Make(Schedule(hold_q=np.array(rest_q))))
         nq = self._nq
         self._desired_cache = self.DeclareCacheEntry(
             "desired arm state (q, v, a)",

@@ -38,6 +38,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from fruitninja.models import REST_POSES
 from fruitninja.planning.clearance import CLEAR, SAMPLE_SPACING_S, BladeSweep, Clearance, Harm
 from fruitninja.planning.commit import CutConfidence, cut_confidence
 from fruitninja.planning.intercept import (
@@ -247,7 +248,8 @@ class WavePlanner:
         self.config = config
         self.requirements = requirements
         self.limits = MotionLimits.for_arm(ninja, config.velocity_limit_fraction)
-        self.cut_states = CutStateSolver(ninja, self.limits, config.target_blade_speed_mps)
+        self.cut_states = CutStateSolver(ninja, self.limits, config.target_blade_speed_mps,
+                                         rest_q=REST_POSES[config.rest_pose])
         self.clearance = Clearance(ninja)
         self.memo = Memo()
 
