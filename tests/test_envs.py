@@ -315,3 +315,18 @@ def test_example_trains_a_small_policy_without_a_deep_learning_library():
 def test_importing_registers_the_ids():
     fruitninja.envs.register_envs()  # idempotent
     assert V0 in gym.registry and ARCADE in gym.registry
+
+
+def test_the_arm_and_its_reference_start_where_the_scenario_rests_them():
+    """With ``planner.rest_pose: edge-up`` the env's arm and the reference actions move it from both start at
+    that pose, at rest: a zero action holds it there."""
+    from fruitninja.models import EDGE_UP_Q
+
+    env = FruitNinjaEnv(scenario=oracle_scenario("planner: {rest_pose: edge-up}"))
+    observation, _ = env.reset(seed=0)
+    assert np.allclose(observation["arm"][:7], EDGE_UP_Q, atol=1e-6) and np.allclose(observation["arm"][7:], 0.0)
+    assert np.allclose(observation["arm_command"][:7], EDGE_UP_Q, atol=1e-6)
+    for _ in range(5):
+        observation, *_ = env.step(np.zeros(7))
+    assert np.allclose(observation["arm"][:7], EDGE_UP_Q, atol=1e-3)
+    env.close()
