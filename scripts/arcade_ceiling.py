@@ -35,18 +35,19 @@ from fruitninja.bench.arcade import episode_scenario
 from fruitninja.cutting import cut_requirements
 from fruitninja.files import OutputPathError, atomic_write_text, check_writable_dir
 from fruitninja.launcher import plan_launches
+from fruitninja.models import EDGE_UP_Q
 from fruitninja.planning.intercept import CUT_TIME_GRID_S, EDGE_ANGLE_MARGIN_DEG, CutStateSolver
 from fruitninja.planning.motion import MotionLimits
 from fruitninja.resources import shared_ninja_model
 from fruitninja.scenario import scenario_from_options
 from fruitninja.validation import ScenarioError
 
-TURNED_UP_POSES = (
-    np.array([-0.946, 0.776, 1.492, -1.627, 2.212, 1.867, -0.638]),
-    np.array([0.946, 0.776, -1.492, -1.627, -2.212, 1.867, 0.638]),
-)
-"""Two mirror-image poses (rad) that hold the katana frame where home does, the blade along the same line, its
-edge turned up (home's faces down): the configurations a cut of a falling fruit is nearest to."""
+MIRROR_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+"""A pose times these signs is its mirror image through the arm's x–z plane (the iiwa's roll joints flip)."""
+
+TURNED_UP_POSES = (np.array(EDGE_UP_Q), MIRROR_SIGNS * EDGE_UP_Q)
+"""``models.EDGE_UP_Q`` and its mirror image (rad): the katana where home holds it, its edge turned up (home's
+faces down): the configurations a cut of a falling fruit is nearest to."""
 
 LATEST_CUT_MARGIN_S = 0.3
 """No cut is counted within this long (s) of the episode's end (the planners leave the swing time to finish)."""

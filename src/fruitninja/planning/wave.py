@@ -38,7 +38,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fruitninja.models import REST_POSES
 from fruitninja.planning.clearance import CLEAR, SAMPLE_SPACING_S, BladeSweep, Clearance, Harm
 from fruitninja.planning.commit import CutConfidence, cut_confidence
 from fruitninja.planning.intercept import (
@@ -65,6 +64,7 @@ from fruitninja.planning.motion import (
     swing_from_rest,
 )
 from fruitninja.planning.ninja import NinjaModel
+from fruitninja.planning.registry import rest_q
 from fruitninja.planning.sequence import MIN_CUT_GAP_S, Candidate, Node, SearchResult, Tail, Transition, search
 from fruitninja.planning.types import (
     OUT_OF_REACH,
@@ -249,7 +249,7 @@ class WavePlanner:
         self.requirements = requirements
         self.limits = MotionLimits.for_arm(ninja, config.velocity_limit_fraction)
         self.cut_states = CutStateSolver(ninja, self.limits, config.target_blade_speed_mps,
-                                         rest_q=REST_POSES[config.rest_pose])
+                                         rest_q=rest_q(config))
         self.clearance = Clearance(ninja)
         self.memo = Memo()
 
