@@ -27,6 +27,7 @@ from fruitninja.envs.policies import PlannerPolicy, make_policy
 from fruitninja.envs.rewards import edge_to_path_distance, step_reward
 from fruitninja.envs.vector import available_cpus, make_async_vector_env, pinned_cpus
 from fruitninja.episode import run
+from fruitninja.planning.registry import rest_q
 from fruitninja.planning.types import FruitPrediction
 from tests.conftest import oracle_scenario
 
@@ -131,10 +132,11 @@ def test_a_bomb_on_the_blade_is_penalised_and_ends_the_round():
 def test_leaving_the_limits_costs_the_limit_penalty():
     config = EnvConfig(limit_penalty=0.25, bump_penalty=0.2)
     assert step_reward(config, [], True, None) == pytest.approx(-0.25)
-    env = gym.make(V0, oracle=True, limit_penalty=0.25)
+    # From home, alternating joints flat out: the blade knocks the fruit, and the knock the arm.
+    env = gym.make(V0, oracle=True, limit_penalty=0.25, overrides=["{planner: {rest_pose: home}}"])
     env.reset(seed=0)
     penalised = []
-    for k in range(200):  # alternating joints flat out: the blade knocks the fruit, and the knock the arm
+    for k in range(200):
         _, reward, terminated, truncated, info = env.step(np.where(np.arange(7) % 2 == k % 2, 1.0, -1.0))
         if info["limits_left"]:
             penalised.append(reward + 0.2 * info["bumped"])
@@ -148,9 +150,9 @@ def test_leaving_the_limits_costs_the_limit_penalty():
 def test_observations_hold_the_arm_the_blade_and_each_objects_prediction():
     env = gym.make(V0, oracle=True, shaping_per_m=2.0)
     observation, info = env.reset(seed=2)
-    home = env.unwrapped.episode.ninja.home_q
-    assert np.allclose(observation["arm"][:7], home, atol=1e-6) and np.allclose(observation["arm"][7:], 0.0, atol=1e-9)
-    assert np.allclose(observation["arm_command"][:7], home, atol=1e-6)
+    rest = rest_q(env.unwrapped.scenario.planner)
+    assert np.allclose(observation["arm"][:7], rest, atol=1e-6) and np.allclose(observation["arm"][7:], 0.0, atol=1e-9)
+    assert np.allclose(observation["arm_command"][:7], rest, atol=1e-6)
     assert np.isclose(np.linalg.norm(observation["blade"][3:6]), 1.0, atol=1e-5)
     for _ in range(20):
         observation, reward, *_, info = env.step(np.zeros(7))

@@ -71,7 +71,7 @@ def test_several_fruit_are_simulated_and_reported():
     result = run(scenario)
     assert [f.fruit_id for f in result.fruits] == [0, 1, 2]
     assert len({f.color for f in result.fruits}) == 3
-    assert {p.target_fruit_id for p in result.plans} == {0, 1, 2}, "every fruit was planned for"
+    assert all(result.plans_for(f.fruit_id) for f in result.fruits), "every fruit was planned for"
     for fruit in result.fruits:
         # The outcome follows from the blade contacts the cut monitor judged.
         expected = ("sliced" if any(c.outcome == "sliced" for c in fruit.contacts)

@@ -34,17 +34,17 @@ from tests.conftest import oracle_scenario
 
 @pytest.fixture(scope="module")
 def three_fruit():
-    scenario = oracle_scenario("seed: 4, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
+    scenario = oracle_scenario("seed: 8, fruit: {count: 3}, launch: {launch_time_s: [0.0, 1.5]},"
                                " sim: {duration_s: 5.0}")
     result = run(scenario)
-    return scenario, result, result.to_json(command="fruitninja play --seed 4")
+    return scenario, result, result.to_json(command="fruitninja play --seed 8")
 
 
 def test_episode_json_says_what_ran_and_how_to_rerun_it(three_fruit):
     scenario, _, document = three_fruit
     head = document["fruitninja"]
     assert head["version"] == fruitninja.__version__
-    assert head["command"] == "fruitninja play --seed 4"
+    assert head["command"] == "fruitninja play --seed 8"
     assert head["scenario_hash"] == scenario_hash(scenario) and len(head["scenario_hash"]) == 12
     reloaded = load_scenario(text=json.dumps(document["scenario"]))
     assert scenario_hash(reloaded) == head["scenario_hash"], "the recorded scenario reruns the episode"
@@ -327,10 +327,12 @@ def test_a_fruit_out_of_reach_at_last_is_told_by_the_plan_that_last_left_it_for_
 def test_plan_targets_are_explained():
     sliced = _fruit(0, "sliced")
     sliced.cut_time_s = 0.2
-    piece, phantom, whole = _plan(0, False), _plan(None, False), _plan(1, False)
-    result = _result([sliced, _fruit(1)], [piece, phantom, whole], [])
+    piece, phantom, whole, aimless = _plan(0, False), _plan(None, False), _plan(1, False), _plan(None, False)
+    phantom.observed_point_W = np.array([5.0, 5.0, 5.0])  # seen where nothing flies
+    result = _result([sliced, _fruit(1)], [piece, phantom, whole, aimless], [])
     assert result.plan_target(piece) == "piece of fruit 0 (cut at 0.200 s)"
     assert result.plan_target(phantom).startswith("phantom track: no launched object within 0.25 m")
+    assert result.plan_target(aimless).startswith("no fruit"), "a stop with only bombs in view aims at none"
     assert result.plan_target(whole) == "fruit 1"
     assert _reason(sliced, result, 3.7) is None
 

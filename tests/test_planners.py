@@ -379,7 +379,7 @@ def test_an_unsure_swing_that_must_start_now_first_moves_to_its_ready_pose(ninja
     carries the move on to the same pose; the system does not keep the swing it replaced."""
     from fruitninja.planning.system import SwingPlannerSystem
 
-    planner = _planner(ninja, solver)
+    planner = _planner(ninja, solver, "planner: {rest_pose: home}")  # resting edge down, as the request starts
     request = _request(ninja, 7)
     unsure = dataclasses.replace(request.prediction, covariance=np.diag([0.03**2] * 3 + [0.15**2] * 3))
     later = dataclasses.replace(request, prediction=unsure, predictions=(unsure,),
@@ -756,3 +756,37 @@ def test_an_episode_starts_the_arm_where_its_planner_rests(solver):
     if solver == "kto":
         episode.advance_to(episode.scenario.sim.duration_s)
         assert episode.result().score()["sliced"] == 1, episode.result().fruits
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_fruit_rising_through_the_resting_blade_is_met_by_a_motion_that_leaves_at_once(ninja, solver):
+    """Resting edge up (``planner.rest_pose: edge-up``), a fruit whose apex is at the blade rises through where
+    the blade rests before any swing that waits there could cut it. The arm leaves at once: with a sure
+    prediction the swing (clear of the fruit until its cut), with an unsure one a move to a ready pose,
+    settled before the fruit arrives, the swing chosen from there."""
+    from fruitninja.launcher import plan_launches
+    from fruitninja.models import EDGE_UP_Q
+    from fruitninja.planning.clearance import FRUIT_CLEARANCE_M, BladeSweep, Clearance
+
+    text = "planner: {rest_pose: edge-up}, launch: {extra_vertical_speed_mps: [0, 0.3]}"
+    (launch,) = plan_launches(dataclasses.replace(oracle_scenario(text), seed=28),
+                              ninja.katana_pose(ninja.home_q).translation())
+    fruit = launch.prediction()
+    clearance = Clearance(ninja)
+    resting = BladeSweep.resting(ninja, EDGE_UP_Q, 0.0, 2.0)
+    arrives_s = resting.times[np.argmax(clearance.gaps(resting, fruit) < FRUIT_CLEARANCE_M)]
+    assert 0.5 < arrives_s < launch.target_time_s, "the flight rises through the resting blade"
+
+    planner = _planner(ninja, solver, text)
+    request = PlanRequest(prediction=fruit, predictions=(fruit,), start_q=EDGE_UP_Q, earliest_start_s=0.05,
+                          plan_time_s=0.0, latest_cut_s=3.7)
+    sure = planner(request)
+    assert sure.success and sure.cuts, sure.message
+    assert sure.start_time_s < arrives_s - 0.3
+    sweep, _ = planner._sweep_of(sure, sure.start_time_s)
+    assert not clearance.strikes_target_early(sweep, fruit, sure.predicted_cut_time_s)
+
+    unsure = dataclasses.replace(fruit, covariance=np.diag([0.03**2] * 3 + [0.15**2] * 3))
+    move = planner(dataclasses.replace(request, prediction=unsure, predictions=(unsure,), decide_again_s=0.083))
+    assert move.purpose == "ready" and not move.cuts and move.ready_cut.fruit_id == 0, move.message
+    assert move.start_time_s <= 0.05 + 1e-9 and move.end_time_s < arrives_s

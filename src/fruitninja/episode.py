@@ -254,13 +254,20 @@ class EpisodeResult:
         }
 
     def plans_for(self, fruit_id: int) -> list[SwingPlan]:
-        """The plans aimed at the whole object ``fruit_id`` (not at pieces of it once cut), in order."""
-        return [p for p in self.plans if p.target_fruit_id == fruit_id and self.plan_target(p) == f"fruit {fruit_id}"]
+        """The plans aimed at the whole object ``fruit_id`` (not at pieces of it once cut), in order: those
+        whose first cut (or target) it is, and those that cut it after another fruit (a combo)."""
+        fruit = next((f for f in self.fruits if f.fruit_id == fruit_id), None)
+        cut_s = math.inf if fruit is None or fruit.cut_time_s is None else fruit.cut_time_s
+        return [p for p in self.plans
+                if (p.target_fruit_id == fruit_id and self.plan_target(p) == f"fruit {fruit_id}")
+                or (p.plan_time_s <= cut_s and any(c.target_fruit_id == fruit_id for c in p.cuts))]
 
     def plan_target(self, plan: SwingPlan) -> str:
         """What ``plan`` aimed at, in words: ``fruit 0``, ``piece of fruit 0 (cut at 1.234 s)``, ``phantom
         track``. Its ``fruit_id`` is the launched object nearest where the planner saw its fruit."""
         if plan.target_fruit_id is None:
+            if plan.observed_point_W is None:
+                return "no fruit (only bombs or falling pieces in view)"
             return (f"phantom track: no launched object within {PLAN_ATTRIBUTION_RADIUS_M} m of where the "
                     "planner saw it")
         fruit = next((f for f in self.fruits if f.fruit_id == plan.target_fruit_id), None)
@@ -380,7 +387,8 @@ def _reason(fruit: FruitResult, result: EpisodeResult, latest_cut_s: float) -> s
     cutting = [p for p in ran if p.success and getattr(p, "purpose", "swing") == "swing"]
     if ran and cutting:
         swing, last = cutting[-1], ran[-1]
-        planned = f"its swing (planned at t={swing.plan_time_s:.3f} s to cut at {swing.predicted_cut_time_s:.3f} s)"
+        cut_s = next((c.time_s for c in swing.cuts if c.target_fruit_id == fruit.fruit_id), swing.predicted_cut_time_s)
+        planned = f"its swing (planned at t={swing.plan_time_s:.3f} s to cut at {cut_s:.3f} s)"
         # What took the arm over from it first, before its cut: a swing at other fruit (it was given up for
         # them), or a stop or dodge (cut short). Taken over after its cut, it had run through it.
         successor = _taken_over_by(result, swing, fruit.fruit_id)

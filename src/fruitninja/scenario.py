@@ -139,10 +139,11 @@ class PlannerConfig:
     """How swings are planned and when they may start."""
 
     solver: str = setting("kto", choices=SOLVER_NAMES)
-    # Where our planners (ik, kto) keep the arm at rest, and where the episode starts it: "home" (the paper's
-    # pose, the edge facing down) or "edge-up" (the katana at the same place, its edge turned up, so that a
-    # swing into a falling fruit need not turn the blade over first). The paper's planners always use home.
-    rest_pose: str = setting("home", choices=tuple(REST_POSES))
+    # Where our planners (ik, kto) keep the arm at rest, and where the episode starts it: "edge-up" (the katana
+    # where the paper's home holds it, its edge turned up, so that a swing into a falling fruit need not turn
+    # the blade over first: later commitments, on surer predictions) or "home" (the paper's pose, the edge
+    # facing down). The paper's planners always use home.
+    rest_pose: str = setting("edge-up", choices=tuple(REST_POSES))
     # A plan asked at sim time t cannot move the arm before t + latency_s: a fixed budget charged in
     # simulated time, so the same scenario gives the same episode on any machine load. Plans whose measured
     # solve time exceeds it are flagged "late" (and still charged the budget).

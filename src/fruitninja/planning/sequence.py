@@ -40,6 +40,9 @@ when it is the first cut. A cut after another is often reachable only at a later
 best-scoring ones (the arm needs time to get there): 6 instead of 3 tries sliced 1–4 more fruit per 10
 episodes of each wave (oracle, seeds 0–9), 10 no more than 6."""
 
+TOO_SOON_TRY_DISCOUNT = 0.5
+"""What a first cut's try that no motion reaches in time gives back of its count (see ``extend``)."""
+
 ALTERNATIVE_GAP_S = 0.25
 ALTERNATIVE_TRIES = 3
 """With several fruit in view, a fruit's cut is also tried at another moment at least ALTERNATIVE_GAP_S (s)
@@ -218,8 +221,11 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
         transitions = problem.transitions(node, candidate)
         if not transitions and candidate.variant == "swing":
             # No motion gets there in time: cut times a little earlier need about as long a swing, with
-            # less time for it; skip them.
+            # less time for it; skip them. For the first cut such a try counts half: the later moments it
+            # points to may be past the best-scoring ones (a fruit rising into the resting blade's back is
+            # cut on its way down).
             too_soon.append(candidate.time_s)
+            tries -= 0 if node.steps else TOO_SOON_TRY_DISCOUNT
         for transition in transitions:
             if transition.conflicts <= node.cut:
                 swept = tuple(c for c in transition.swept if c.fruit_id not in node.cut)

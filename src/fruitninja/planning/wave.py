@@ -388,12 +388,17 @@ class WavePlanner:
         if not problem.start.resting:
             carry = problem.carry_to_ready(first.fruit) if not confidence.fits else None
             if carry is not None and carry[1].swing_start_s > request.decide_again_s + PENDING_MARGIN_S:
-                return self._carry_on_to_ready(problem, carry[1], carry[0])
+                return self._carry_on_to_ready(problem, carry[1], carry[0], request.ready_cut)
             previous = request.previous
             # A swing taken over is re-targeted, not committed to again; from a move without cuts (to a
-            # ready pose, a stop, a dodge) it is a fresh commitment, judged as one from rest is.
+            # ready pose, a stop, a dodge) it is a fresh commitment: when unsure, the arm makes for a ready
+            # pose of the cut now best instead (its move's own cut gone out of reach, say), as from rest.
             if transition.kind != "carry" and previous is not None and previous.success:
                 return plan
+            if not confidence.fits:
+                move = self._move_to_ready(problem, first)
+                if move is not None:
+                    return move
             plan.commit = _commit_reason(confidence)
             return plan
         # Pending only when the next consultation can still change it: a swing starting when (or just as)
@@ -418,32 +423,48 @@ class WavePlanner:
                             f"{confidence.tightest}")
             wait.replan_at_s = request.plan_time_s
             return wait
+        if transition.kind == "ready":
+            # The way in leaves at once for the cut's ready pose: go there, and choose the swing from there,
+            # surer, when the arm has settled.
+            move = self._carry_on_to_ready(problem, transition, first, problem.ready_cut((), first))
+            if first.time_s - move.end_time_s >= READY_FIRST_SLACK_S:
+                return move
         readied = request.ready_cut is not None and request.ready_cut.fruit_id == first.fruit_id
         if not problem.moves_on and not readied:  # at its ready pose already: the swing is from here
-            ready = problem.ready_tail(problem.root, first.fruit_id)
-            if ready is not None and ready.ready_cut.time_s - ready.settled_s >= READY_FIRST_SLACK_S:
-                move = self._plan_without_cuts(problem, ready, None)
-                move.cut_point_uncertainty_m = confidence.uncertainty_m
-                move.message = (f"moving to a ready pose for fruit {first.fruit_id}'s cut at "
-                                f"{ready.ready_cut.time_s:.3f} s before committing to it: {confidence.tightest}")
+            move = self._move_to_ready(problem, first)
+            if move is not None:
                 return move
         plan.commit = _commit_reason(confidence)
         return plan
 
-    def _carry_on_to_ready(self, problem: PlanningRound, transition: Transition, first: Candidate) -> SwingPlan:
-        """The move under way to the ready pose of ``first`` carried on (``transition``'s segments up to the
-        pose), without the swing from there: that is decided when the arm is closer to it."""
-        request = problem.request
+    def _move_to_ready(self, problem: PlanningRound, first: Candidate) -> SwingPlan | None:
+        """A move to a ready pose for a cut of ``first``'s fruit (``PlanningRound.ready_tail``) made instead of
+        committing to the unsure swing ``first``, when the arm settles there at least ``READY_FIRST_SLACK_S``
+        before that cut; None otherwise."""
+        ready = problem.ready_tail(problem.root, first.fruit_id)
+        if ready is None or ready.ready_cut.time_s - ready.settled_s < READY_FIRST_SLACK_S:
+            return None
+        move = self._plan_without_cuts(problem, ready, None)
+        move.cut_point_uncertainty_m = first.confidence.uncertainty_m
+        move.message = (f"moving to a ready pose for fruit {first.fruit_id}'s cut at "
+                        f"{ready.ready_cut.time_s:.3f} s before committing to it: {first.confidence.tightest}")
+        return move
+
+    def _carry_on_to_ready(self, problem: PlanningRound, transition: Transition, first: Candidate,
+                           ready_cut: ReadyCut) -> SwingPlan:
+        """The move to the ready pose of ``first`` that ``transition`` makes (carried on, or from rest), up to
+        the pose, without the swing from there: that is decided when the arm is closer to it."""
         segments = transition.segments
-        # A carry is the rest of the move, a hold at the pose, then the swing: keep what comes before the hold.
+        # The move, a hold at the pose, then the swing: keep what comes before the hold.
         kept = segments[:next(i for i, segment in enumerate(segments) if _is_hold(segment))]
         settled_s = transition.start_s + float(sum(s.duration for s in kept))
         tail = Tail(start_s=transition.start_s, segments=tuple(kept), conflicts=frozenset(),
-                    ready_cut=request.ready_cut, settled_s=settled_s)
+                    ready_cut=ready_cut, settled_s=settled_s)
         move = self._plan_without_cuts(problem, tail, None)
         move.cut_point_uncertainty_m = first.confidence.uncertainty_m
-        move.message = (f"moving on to the ready pose for fruit {first.fruit_id}'s cut at "
-                        f"{request.ready_cut.time_s:.3f} s: {first.confidence.tightest}")
+        verb = "moving to" if problem.start.resting else "moving on to"
+        move.message = (f"{verb} the ready pose for fruit {first.fruit_id}'s cut at {ready_cut.time_s:.3f} s: "
+                        f"{first.confidence.tightest}")
         return move
 
     def _plan_without_cuts(self, problem: PlanningRound, ending: Tail | None, reason: str | None) -> SwingPlan:
@@ -451,9 +472,11 @@ class WavePlanner:
         request = problem.request
         skipped = problem.skipped(problem.root)
         message = reason or problem.message(skipped)
+        # Aimed at no fruit when only bombs (or falling pieces) are in view.
+        aimed = request.prediction if not (request.prediction.is_bomb or request.prediction.fallen_pieces) else None
         plan = SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=False, solve_time_s=0.0,
                          plan_time_s=request.plan_time_s, message=message, skipped=skipped, purpose="",
-                         observed_point_W=request.prediction.position_at(request.plan_time_s))
+                         observed_point_W=None if aimed is None else aimed.position_at(request.plan_time_s))
         if skipped:
             plan.fruit_id = skipped[0].fruit_id
             plan.observed_point_W = skipped[0].observed_point_W
@@ -1021,9 +1044,9 @@ class PlanningRound:
                 continue
             transitions = self.transitions(self.root, candidate)
             for transition in transitions:
-                if transition.swing_start_s >= latest_start and not transition.conflicts:
+                if _departure_s(transition) >= latest_start and not transition.conflicts:
                     return True
-            if all(t.swing_start_s < latest_start for t in transitions):
+            if all(_departure_s(t) < latest_start for t in transitions):
                 too_soon_until = max(too_soon_until, time_s)
             tried += 1
             if tried >= REACHABLE_LATER_TRIES:
@@ -1086,6 +1109,12 @@ class PlanningRound:
                 swing_start = candidate.time_s - duration
                 segments = (Segment.hold(self.start.q, swing_start - self.now_s), *approach)
                 motions.append(self._motion("fresh", self.now_s, segments, 0, swing_start))
+                # Leaving at once for the cut's ready pose and waiting there instead: the way in when the
+                # fruit rises through the resting blade before its cut on the way down (resting edge up).
+                # Only where a fresh swing is in time too: the wait at rest, not the swing, is in question.
+                early = self._ready_motion(node, candidate, None)
+                if early is not None:
+                    motions.append(early)
             return motions
         origin = self.start if not node.steps else node.last.state
         start_s = node.time_s
@@ -1134,29 +1163,35 @@ class PlanningRound:
             q0, q1, self.planner.limits))
 
     def _ready_motion(self, node: Node, candidate: Candidate, stop: Segment | None) -> _Motion | None:
-        """From ``node``'s cut into ``candidate`` by way of its ready pose: the follow-through (``stop``), the
-        quickest move to the ready pose, a hold there, and the short swing from it into the cut.
+        """From ``node`` into ``candidate`` by way of its ready pose: the follow-through of ``node``'s cut
+        (``stop``; None from the resting arm at the start), the quickest move to the ready pose at once, a
+        hold there, and the short swing from it into the cut.
 
-        The same time as a fresh swing's backswing when the move is a cubic, but a cruise
+        After a cut: the same time as a fresh swing's backswing when the move is a cubic, but a cruise
         (``motion.cruise_segments``) makes the long moves (turning the blade over for a falling fruit) a
         quarter quicker; and the arm waits at the ready pose, not where it stopped, so the plan made when it
-        gets there (the swing runs to the ready pose, see ``ReadyCut``) swings in as late as it can. None
-        when any part leaves the limits or it does not fit in the time to the cut."""
-        if stop is None or candidate.variant not in ("swing", "paired"):
+        gets there (the swing runs to the ready pose, see ``ReadyCut``) swings in as late as it can. From
+        rest: the blade leaves at once instead of waiting where it rests. None when any part leaves the
+        limits or it does not fit in the time to the cut (or, from rest, the arm is at the pose already)."""
+        if (stop is None and node.steps) or candidate.variant not in ("swing", "paired"):
             return None
         ready = self._ready_geometry(candidate)
         if ready is None:
             return None
         pose, swing = ready
-        move = self._move_to_rest(stop.end.q, pose)
+        lead = () if stop is None else (stop,)
+        from_q = self.start.q if stop is None else stop.end.q
+        if stop is None and np.allclose(pose, from_q, rtol=0.0, atol=READY_POSE_TOLERANCE_RAD):
+            return None
+        move = self._move_to_rest(from_q, pose)
         if move is None:
             return None
-        used = stop.duration + sum(s.duration for s in move) + swing.duration
+        used = sum(s.duration for s in (*lead, *move)) + swing.duration
         gap = candidate.time_s - node.time_s
         if used > gap + 1e-9:
             return None
         hold = Segment.hold(pose, gap - used)
-        return self._motion("ready", node.time_s, (stop, *move, hold, swing), 1 + len(move),
+        return self._motion("ready", node.time_s, (*lead, *move, hold, swing), len(lead) + len(move),
                             candidate.time_s - swing.duration)
 
     def _carry(self, candidate: Candidate) -> _Motion | None:
@@ -1442,6 +1477,12 @@ def _commit_reason(confidence: CutConfidence) -> str:
     if confidence.fits:
         return f"sure enough: {confidence.tightest}"
     return f"last chance (waiting longer would leave the cut out of reach): {confidence.tightest}"
+
+
+def _departure_s(transition: Transition) -> float:
+    """When (sim time, s) a transition from the resting arm moves it: a fresh swing after its hold, a move
+    by way of a ready pose at once."""
+    return transition.swing_start_s if transition.kind == "fresh" else transition.start_s
 
 
 def _is_hold(segment: Segment) -> bool:
