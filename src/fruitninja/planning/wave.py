@@ -834,24 +834,35 @@ class PlanningRound:
         motions = self.planner.memo.get(key, lambda: self._make_motions(node, candidate))
         if not motions and not node.steps:
             self.note(candidate.fruit_id, "time", "too little time left to swing to it")
-        ignore = {candidate.fruit_id} | ({node.last.fruit_id} if node.steps else set())
-        result = []
-        for index, motion in enumerate(motions):
-            if id(motion.segments) in self.excluded:
-                continue
-            strikes = self.planner.memo.get((*key, index, "early"), lambda m=motion: (
-                self.planner.clearance.strikes_target_early(m.sweep, candidate.fruit, candidate.time_s)))
-            if strikes:
-                if not node.steps:
-                    self.note(candidate.fruit_id, "conflict", "every swing found would strike it before the cut")
-                continue
-            conflicts = self._conflicts_of((*key, index), motion.sweep, ignore)
-            swept = self._swept_cuts((*key, index), motion.sweep, conflicts)
-            result.append(Transition(kind=motion.kind, start_s=motion.start_s, segments=motion.segments,
-                                     stop_segments=motion.stop_segments, swing_start_s=motion.swing_start_s,
-                                     conflicts=conflicts - {c.fruit_id for c in swept}, sweep=motion.sweep,
-                                     swept=swept))
+        result = [t for index, motion in enumerate(motions)
+                  if (t := self._checked(node, candidate, (*key, index), motion)) is not None]
+        if motions and not node.steps and self.start.resting and all(t.conflicts for t in result):
+            # A fresh swing is in time but not clear (the fruit rises through the resting blade before its
+            # cut on the way down, say: resting edge up): leave at once for the cut's ready pose and wait
+            # there instead. Made only then, as it is of no use when the fresh swing is clear.
+            early = self.planner.memo.get((*key, "leave-now"), lambda: self._ready_motion(node, candidate, None))
+            checked = None if early is None else self._checked(node, candidate, (*key, "leave-now"), early)
+            if checked is not None:
+                result.append(checked)
         return result
+
+    def _checked(self, node: Node, candidate: Candidate, key: tuple, motion: _Motion) -> Transition | None:
+        """``motion`` into ``candidate`` after ``node`` with its conflicts and swept cuts (memo, under
+        ``key``); None when it is excluded or strikes the candidate's fruit before the cut."""
+        if id(motion.segments) in self.excluded:
+            return None
+        strikes = self.planner.memo.get((*key, "early"), lambda: (
+            self.planner.clearance.strikes_target_early(motion.sweep, candidate.fruit, candidate.time_s)))
+        if strikes:
+            if not node.steps:
+                self.note(candidate.fruit_id, "conflict", "every swing found would strike it before the cut")
+            return None
+        ignore = {candidate.fruit_id} | ({node.last.fruit_id} if node.steps else set())
+        conflicts = self._conflicts_of(key, motion.sweep, ignore)
+        swept = self._swept_cuts(key, motion.sweep, conflicts)
+        return Transition(kind=motion.kind, start_s=motion.start_s, segments=motion.segments,
+                          stop_segments=motion.stop_segments, swing_start_s=motion.swing_start_s,
+                          conflicts=conflicts - {c.fruit_id for c in swept}, sweep=motion.sweep, swept=swept)
 
     def _swept_cuts(self, key: tuple, sweep: BladeSweep, conflicts: frozenset[int]) -> tuple[Candidate, ...]:
         """The fruit among ``conflicts`` that the blade, moving along ``sweep``, cuts on its way (memo)."""
@@ -1109,12 +1120,6 @@ class PlanningRound:
                 swing_start = candidate.time_s - duration
                 segments = (Segment.hold(self.start.q, swing_start - self.now_s), *approach)
                 motions.append(self._motion("fresh", self.now_s, segments, 0, swing_start))
-                # Leaving at once for the cut's ready pose and waiting there instead: the way in when the
-                # fruit rises through the resting blade before its cut on the way down (resting edge up).
-                # Only where a fresh swing is in time too: the wait at rest, not the swing, is in question.
-                early = self._ready_motion(node, candidate, None)
-                if early is not None:
-                    motions.append(early)
             return motions
         origin = self.start if not node.steps else node.last.state
         start_s = node.time_s
