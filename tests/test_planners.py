@@ -402,6 +402,13 @@ def test_an_unsure_swing_that_must_start_now_first_moves_to_its_ready_pose(ninja
     assert on_the_way.end_time_s == pytest.approx(ready.end_time_s)
     np.testing.assert_allclose(evaluate_swing(on_the_way, ninja.home_q, on_the_way.end_time_s)[0], pose, atol=1e-6)
     np.testing.assert_allclose(evaluate_swing(on_the_way, ninja.home_q, t)[0], q, atol=1e-6)
+    # Sure of it now, the swing from the pose still to start after the next consultation: the move carries
+    # on all the same, and the swing is committed to later, on a newer prediction.
+    sure = planner(dataclasses.replace(
+        later, start_q=q, start_v=v, start_a=a, earliest_start_s=t, plan_time_s=t - 0.05, decide_again_s=t + 0.033,
+        previous=ready, ready_cut=ready.ready_cut, prediction=request.prediction, predictions=(request.prediction,)))
+    assert sure.purpose == "ready" and not sure.cuts and not sure.commit, (sure.purpose, sure.message)
+    assert sure.end_time_s == pytest.approx(ready.end_time_s)
 
     # The fruit turns out to fly far from where it was thought to: nothing to cut from the moving arm, and
     # the move carries on to its pose (clear of the fruit) rather than stopping half-way.

@@ -386,7 +386,11 @@ class WavePlanner:
             return plan
         confidence = first.confidence
         if not problem.start.resting:
-            carry = problem.carry_to_ready(first.fruit) if not confidence.fits else None
+            # On the way to a ready pose the move carries on, and the swing from the pose is left for later,
+            # while that swing starts after the next consultation: when the prediction is unsure, and when
+            # the best plan is that very swing (committing to it now would gain nothing but an older cut point).
+            carry = (problem.carry_to_ready(first.fruit)
+                     if not confidence.fits or transition.kind == "carry" else None)
             if carry is not None and carry[1].swing_start_s > request.decide_again_s + PENDING_MARGIN_S:
                 return self._carry_on_to_ready(problem, carry[1], carry[0], request.ready_cut)
             previous = request.previous
