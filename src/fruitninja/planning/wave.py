@@ -387,10 +387,13 @@ class WavePlanner:
         confidence = first.confidence
         if not problem.start.resting:
             # On the way to a ready pose the move carries on, and the swing from the pose is left for later,
-            # while that swing starts after the next consultation: when the prediction is unsure, and when
-            # the best plan is that very swing (committing to it now would gain nothing but an older cut point).
-            carry = (problem.carry_to_ready(first.fruit)
-                     if not confidence.fits or transition.kind == "carry" else None)
+            # while that swing starts after the next consultation: when the prediction is unsure, and, with
+            # no other fruit in view, when the best plan is that very swing (committing to it now would gain
+            # nothing but an older cut point). With others in view it is committed to: the later plans then
+            # prefer to keep it (``sequence.UNDER_WAY_BONUS``) instead of weighing the order of cuts afresh
+            # (deferred there too, 6 and 5 fewer of the camera waves' 180 fruit were sliced).
+            sure_and_alone = transition.kind == "carry" and len(problem.fruits) == 1
+            carry = problem.carry_to_ready(first.fruit) if not confidence.fits or sure_and_alone else None
             if carry is not None and carry[1].swing_start_s > request.decide_again_s + PENDING_MARGIN_S:
                 return self._carry_on_to_ready(problem, carry[1], carry[0], request.ready_cut)
             previous = request.previous
