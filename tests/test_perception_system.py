@@ -3,6 +3,8 @@ latency, several cameras fused, cut events, and the costs reported in an episode
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -61,11 +63,30 @@ def test_predictions_are_published_after_the_latency_budget():
     simulator.AdvanceTo(5 * period + 0.01)  # frame 5 taken, its predictions not yet out
     state = perception.perception_state(perception.GetMyContextFromRoot(simulator.get_context()))
     assert [round(p.available_s - p.frame_time_s, 9) for p in state.publications] == [0.02] * 6
+    step = scenario.sim.time_step_s
     (early,) = _predictions(simulator, port)
-    assert early.reference_time_s == pytest.approx(4 * period)
+    assert early.reference_time_s == pytest.approx(math.ceil(4 * period / step) * step)
     simulator.AdvanceTo(5 * period + 0.021)
     (late,) = _predictions(simulator, port)
-    assert late.reference_time_s == pytest.approx(5 * period)
+    assert late.reference_time_s == pytest.approx(math.ceil(5 * period / step) * step)
+
+
+def test_frames_are_stamped_with_the_time_of_the_world_they_show():
+    """Between the plant's 1 ms steps the scene shows the state of the next step: a 30 Hz frame is stamped
+    with that step's time, so an ideal camera's detections sit on the true flight (stamped with the time the
+    frame was taken, they were off by up to 0.67 ms of flight, 4 mm here)."""
+    scenario = load_scenario(text="{cameras: [{ideal: true}]}")
+    _, simulator, port = _diagram(scenario)
+    perception = port.get_system()
+    simulator.AdvanceTo(0.3)
+    state = perception.perception_state(perception.GetMyContextFromRoot(simulator.get_context()))
+    step = scenario.sim.time_step_s
+    stamps = [p.frame_time_s for p in state.publications]
+    assert all(abs(t / step - round(t / step)) < 1e-6 for t in stamps)
+    for publication in state.publications[3:]:
+        (prediction,) = publication.predictions
+        t = publication.frame_time_s
+        assert np.linalg.norm(prediction.position_at(t) - _flight(t)) < 3e-4
 
 
 def test_rig_cameras_render_windows_that_match_the_full_image():
@@ -146,7 +167,9 @@ def test_an_episode_reports_each_cameras_cost_and_plans_for_no_piece():
     result = episode.result()
     report = result.to_json()["sim_speed"]
     top = report["cameras"]["top"]
-    assert top["frames"] == round(scenario.sim.duration_s * scenario.cameras[0].rate_hz)
+    # Frames at k / rate for every k with k / rate < duration, and the one at the duration itself when a
+    # step of the episode ends just before it (where the cut monitor splits the run).
+    assert top["frames"] - round(scenario.sim.duration_s * scenario.cameras[0].rate_hz) in (0, 1)
     assert 0 < top["frames_rendered"] <= top["frames"] and 0 < top["image_share_rendered"] < 0.5
     assert top["render_ms_median"] > 0 and top["detect_ms_median"] > 0
     (fruit,) = result.fruits

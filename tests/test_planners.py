@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 
 import numpy as np
@@ -291,7 +292,7 @@ def test_the_arm_state_a_plan_starts_from_counts_a_tracking_error_once(ninja):
     before then was itself planned from the arm's predicted state (it takes the error up at its start), the
     error is measured against it from then on, not added on top of it a second time."""
     from fruitninja.planning.motion import Segment, chain_trajectory
-    from fruitninja.planning.system import Schedule, SwingPlannerSystem, propagate_tracking_error
+    from fruitninja.planning.system import MeasuredArmState, Schedule, SwingPlannerSystem, propagate_tracking_error
     from fruitninja.planning.types import SwingPlan
     from fruitninja.planning.wave import ChainPlanner
 
@@ -313,14 +314,51 @@ def test_the_arm_state_a_plan_starts_from_counts_a_tracking_error_once(ninja):
     at_handover = ArmState(*evaluate_swing(first, ninja.home_q, handover_s))
     second = swing(handover_s, ArmState(at_handover.q + carried[0], at_handover.v + carried[1], at_handover.a))
     schedule = Schedule(hold_q=ninja.home_q, swings=(first, second))
-    measured = (schedule.reference(0.0).q + error, schedule.reference(0.0).v + rate)
-    predicted = system._predicted_state(schedule, measured, 0.0, start_s)
+    measured = MeasuredArmState(schedule.reference(0.0).q + error, schedule.reference(0.0).v + rate, 0.0)
+    predicted = system._predicted_state(schedule, measured, start_s)
     expected = schedule.reference(start_s)
     np.testing.assert_allclose(predicted.q, expected.q, atol=1e-9)
     np.testing.assert_allclose(predicted.v, expected.v, atol=1e-9)
-    alone = system._predicted_state(Schedule(hold_q=ninja.home_q, swings=(first,)), measured, 0.0, start_s)
+    alone = system._predicted_state(Schedule(hold_q=ninja.home_q, swings=(first,)), measured, start_s)
     still = propagate_tracking_error(error, rate, kp, kd, start_s)
     np.testing.assert_allclose(alone.q, ArmState(*evaluate_swing(first, ninja.home_q, start_s)).q + still[0])
+
+
+def test_the_measured_arm_state_is_compared_with_the_reference_at_the_time_of_its_state(ninja):
+    """Between the plant's steps the arm state read is the next step's: a planner waking at 7/30 s reads the
+    state of 234 ms. Read as the state of 233.3 ms, an arm that tracks its swing exactly at 2 rad/s would
+    show a tracking error of 1.3 mrad, which the plan would then carry forward."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from fruitninja.planning.motion import Segment, chain_trajectory
+    from fruitninja.planning.system import Schedule, SwingPlannerSystem
+    from fruitninja.planning.types import SwingPlan
+    from fruitninja.planning.wave import ChainPlanner
+
+    scenario = oracle_scenario()
+    step = scenario.sim.time_step_s
+    system = SwingPlannerSystem(ChainPlanner(ninja, scenario.planner, cut_requirements(scenario)), ninja.home_q,
+                                scenario.planner, latest_cut_s=3.7, plant_time_step_s=step)
+    target = ArmState.at_rest(ninja.home_q + np.array([0.4, -0.2, 0.3, 0.5, -0.3, 0.4, 0.2]))
+    swing = SwingPlan(solver="stub", fruit_id=0, success=True, solve_time_s=0.0, plan_time_s=0.0,
+                      trajectory=chain_trajectory([Segment.between(ArmState.at_rest(ninja.home_q), target, 0.5)]),
+                      start_time_s=0.0, end_time_s=0.5)
+    schedule = Schedule(hold_q=ninja.home_q, swings=(swing,))
+    taken_s = 7.0 / 30.0
+    held_s = math.ceil(taken_s / step) * step
+    held = schedule.reference(held_s)
+    assert np.max(np.abs(held.q - schedule.reference(taken_s).q)) > 1e-3  # what reading at 33.3 ms would see
+    builder = DiagramBuilder()
+    builder.AddSystem(system)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    context.SetTime(taken_s)
+    system_context = system.GetMyMutableContextFromRoot(context)
+    system.GetInputPort("arm_state").FixValue(system_context, np.concatenate([held.q, held.v]))
+    measured = system._measured_state(system_context)
+    assert measured.time_s == pytest.approx(held_s)
+    predicted = system._predicted_state(schedule, measured, 0.3)
+    np.testing.assert_allclose(predicted.q, schedule.reference(0.3).q, atol=1e-9)
 
 
 @pytest.mark.parametrize("solver", ["ik", "kto"])

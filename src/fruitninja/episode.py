@@ -506,7 +506,7 @@ def make_swing_planner(scenario: Scenario, ninja: NinjaModel, launches: list[Lau
     return SwingPlannerSystem(
         make_planner(scenario.planner.solver, ninja, scenario.planner, cut_requirements(scenario)),
         rest_q(scenario.planner), scenario.planner, latest_cut_s=scenario.sim.duration_s - FOLLOW_THROUGH_RESERVE_S,
-        paper_targets=paper_targets, controller=scenario.controller)
+        paper_targets=paper_targets, controller=scenario.controller, plant_time_step_s=scenario.sim.time_step_s)
 
 
 def planner_command(scenario: Scenario) -> ArmCommand:

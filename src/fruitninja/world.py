@@ -12,6 +12,7 @@ their launch (``park_object``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -514,6 +515,20 @@ def add_arm_controller(builder: DiagramBuilder, dojo: Dojo, ninja: NinjaModel,
     builder.Connect(dojo.plant.get_state_output_port(dojo.arm), controller.get_input_port_estimated_state())
     builder.Connect(controller.GetOutputPort("applied_torque"), dojo.plant.get_actuation_input_port(dojo.arm))
     return controller, controller.GetOutputPort("applied_torque")
+
+
+def held_state_time(t: float, time_step_s: float) -> float:
+    """Sim time (s) of the state a discrete plant of step ``time_step_s`` (s) holds at sim time ``t`` (s).
+
+    From its step at t_n until the next, the plant holds the state it computed for t_n + h: what a sensor
+    reads between steps is the world at the next step boundary (at ``t`` itself on a step, and always for a
+    continuous plant, ``time_step_s`` = 0). At 30 Hz on 1 ms steps that is up to 0.67 ms after ``t``.
+    """
+    if time_step_s <= 0.0:
+        return t
+    steps = t / time_step_s
+    nearest = round(steps)
+    return time_step_s * (nearest if abs(steps - nearest) < 1e-6 else math.ceil(steps))
 
 
 # --- placing objects -----------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from fruitninja.perception.config import CameraConfig
 from fruitninja.resources import CollectableLeafSystem
+from fruitninja.world import held_state_time
 
 RENDERER_NAME = "fruitninja_vtk"
 """Name of the VTK render engine the cameras draw with."""
@@ -205,6 +206,10 @@ class RigCamera(CollectableLeafSystem):
     """One camera of the rig: input ``query_object`` (the scene graph's), output ``frame`` (a ``CameraFrame``
     rendered at the context's time).
 
+    The frame is stamped with the time of the world it shows (``held_state_time``): between the steps of
+    a discrete plant that is the next step, not the moment the frame is taken (up to 0.67 ms later at 30 Hz
+    on 1 ms steps, 4 mm of a fruit at 6 m/s). ``plant_time_step_s`` is the plant's step (0: continuous).
+
     Unless ``config.full_frame``, it renders only the window of its image where one of ``objects`` (every
     launched object's bodies, bounded by spheres) can appear, widened to hold the image centre (Drake's
     cameras need their principal point inside the image); with no object in view it renders nothing. The
@@ -214,9 +219,10 @@ class RigCamera(CollectableLeafSystem):
     """
 
     def __init__(self, config: CameraConfig, index: int, objects: list[ObjectFrame], world_frame: FrameId,
-                 seed: int):
+                 seed: int, plant_time_step_s: float = 0.0):
         super().__init__()
         self._config = config
+        self._plant_time_step_s = float(plant_time_step_s)
         self._index = index
         self._objects = list(objects)
         self._world_frame = world_frame
@@ -295,7 +301,8 @@ class RigCamera(CollectableLeafSystem):
 
     def _calc_frame(self, context: Context, output: AbstractValue) -> None:
         started = time.perf_counter()
-        t = context.get_time()
+        taken = context.get_time()
+        t = held_state_time(taken, self._plant_time_step_s)
         query = self._query_port.Eval(context)
         window = self.window(query)
         if window is None:
@@ -312,7 +319,7 @@ class RigCamera(CollectableLeafSystem):
         rgb = np.array(query.RenderColorImage(color_camera, self._world_frame, self._X_WC).data)
         depth = np.array(query.RenderDepthImage(depth_camera, self._world_frame, self._X_WC).data)[:, :, 0]
         if not self._config.ideal:
-            frame_index = int(round(t * self._config.rate_hz))
+            frame_index = int(round(taken * self._config.rate_hz))
             seed = context.get_abstract_parameter(self._seed_index).get_value()
             rng = np.random.default_rng([seed, NOISE_STREAM, self._index, frame_index])
             depth = add_depth_noise(depth, k, self._config, rng)
@@ -323,10 +330,11 @@ class RigCamera(CollectableLeafSystem):
 
 
 def add_rig_camera(builder: DiagramBuilder, scene_graph: SceneGraph, config: CameraConfig, index: int,
-                   objects: list[ObjectFrame], seed: int) -> RigCamera:
-    """Add camera ``index`` of the rig (named ``camera_<name>``), its query input connected to ``scene_graph``."""
+                   objects: list[ObjectFrame], seed: int, plant_time_step_s: float = 0.0) -> RigCamera:
+    """Add camera ``index`` of the rig (named ``camera_<name>``), its query input connected to ``scene_graph``;
+    ``plant_time_step_s`` is the step (s) of the plant the scene shows (see ``RigCamera``)."""
     add_renderer(scene_graph)
     camera = builder.AddNamedSystem(f"camera_{config.name}", RigCamera(
-        config, index, objects, scene_graph.world_frame_id(), seed))
+        config, index, objects, scene_graph.world_frame_id(), seed, plant_time_step_s))
     builder.Connect(scene_graph.get_query_output_port(), camera.GetInputPort("query_object"))
     return camera

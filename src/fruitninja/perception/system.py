@@ -137,8 +137,8 @@ class PerceptionSystem(CollectableLeafSystem):
         # one left in ``state``, not from the context.
         value = state.get_mutable_abstract_state(self._state_index)
         current: PerceptionState = value.get_value()
-        t = context.get_time()
         frame: CameraFrame = self._frame_ports[index].Eval(context)
+        t = frame.time_s  # the time of the world the frame shows (see ``RigCamera``)
         events = self._cuts_port.Eval(context) if self._cuts_port.HasValue(context) else ()
         started = time.perf_counter()
         tracker = current.tracker.fold_cuts(tuple(events))

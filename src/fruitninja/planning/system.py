@@ -36,6 +36,7 @@ from fruitninja.planning.types import CutEvent, FruitPrediction, PlanRequest, Sw
 from fruitninja.planning.wave import WavePlanner
 from fruitninja.resources import CollectableLeafSystem, held_weakly
 from fruitninja.scenario import ControllerConfig, PlannerConfig
+from fruitninja.world import held_state_time
 
 MIN_LATENCY_GUESS_S = 0.03
 """Least time a plan is assumed to take when choosing the earliest start of its swing (s)."""
@@ -110,6 +111,16 @@ class Schedule:
         return ArmState(*evaluate_swing(self.active_swing(t), self.hold_q, t))
 
 
+@dataclass(frozen=True)
+class MeasuredArmState:
+    """The arm's joint positions (rad) and velocities (rad/s) as read from ``arm_state``, and the sim time
+    (s) of the plant state they are (``held_state_time``: between steps, the next step's)."""
+
+    q: np.ndarray
+    v: np.ndarray
+    time_s: float
+
+
 class SwingPlannerSystem(CollectableLeafSystem):
     """Inputs ``predictions`` (list of FruitPrediction), ``arm_state`` (q, v; optional) and ``cut_events``
     (tuple of CutEvent; optional); outputs ``desired_state`` (q, v) and ``desired_acceleration`` for the
@@ -117,9 +128,10 @@ class SwingPlannerSystem(CollectableLeafSystem):
 
     def __init__(self, plan: Callable[[PlanRequest], SwingPlan], rest_q: np.ndarray, config: PlannerConfig,
                  latest_cut_s: float, paper_targets: dict[int, tuple[np.ndarray, float]] | None = None,
-                 controller: ControllerConfig | None = None):
+                 controller: ControllerConfig | None = None, plant_time_step_s: float = 0.0):
         super().__init__()
         self._plan = plan
+        self._plant_time_step_s = float(plant_time_step_s)
         self._plans_waves = isinstance(plan, WavePlanner)
         self._config = config
         self._latest_cut_s = latest_cut_s
@@ -215,9 +227,9 @@ class SwingPlannerSystem(CollectableLeafSystem):
         measured = self._measured_state(context)
         knocked = False
         if measured is not None and t - schedule.last_plan_s >= KNOCK_REPLAN_INTERVAL_S:
-            reference = schedule.reference(t)
-            knocked = bool(np.any(np.abs(measured[0] - reference.q) > KNOCK_POSITION_RAD)
-                           or np.any(np.abs(measured[1] - reference.v) > KNOCK_VELOCITY_RADPS))
+            reference = schedule.reference(measured.time_s)
+            knocked = bool(np.any(np.abs(measured.q - reference.q) > KNOCK_POSITION_RAD)
+                           or np.any(np.abs(measured.v - reference.v) > KNOCK_VELOCITY_RADPS))
         due = t >= schedule.replan_at_s
         if not (snapshot or fallen) or not (changed or knocked or due):
             if (snapshot.keys() != schedule.snapshot.keys() or not snapshot
@@ -228,7 +240,7 @@ class SwingPlannerSystem(CollectableLeafSystem):
             return
         latency_guess = self._latency_guess(schedule)
         start_s = t + latency_guess
-        start = self._predicted_state(schedule, measured, t, start_s)
+        start = self._predicted_state(schedule, measured, start_s)
         moving = schedule.active_swing(start_s)
         # The swing the arm last started, moving or come to rest: where it rests may be a ready pose.
         latest = moving if moving is not None and moving.trajectory is not None else None
@@ -382,26 +394,27 @@ class SwingPlannerSystem(CollectableLeafSystem):
             changed = True
         return snapshot, changed
 
-    def _measured_state(self, context: Context) -> tuple[np.ndarray, np.ndarray] | None:
+    def _measured_state(self, context: Context) -> MeasuredArmState | None:
         if not self._arm_state_port.HasValue(context):
             return None
         x = self._arm_state_port.Eval(context)
-        return x[:self._nq], x[self._nq:]
+        return MeasuredArmState(x[:self._nq], x[self._nq:],
+                                held_state_time(context.get_time(), self._plant_time_step_s))
 
-    def _predicted_state(self, schedule: Schedule, measured: tuple[np.ndarray, np.ndarray] | None, t: float,
-                         start_s: float) -> ArmState:
-        """The arm's state at ``start_s`` (s): the reference then, plus today's tracking error carried forward
-        by the controller's error dynamics (ë = −kp·e − kd·ė, per joint).
+    def _predicted_state(self, schedule: Schedule, measured: MeasuredArmState | None, start_s: float) -> ArmState:
+        """The arm's state at ``start_s`` (s): the reference then, plus the tracking error ``measured`` shows
+        (against the reference at the time of its state) carried forward by the controller's error dynamics
+        (ë = −kp·e − kd·ė, per joint).
 
         A swing that starts between now and ``start_s`` was planned from the arm's state at its start, so it
         takes the error up there: the error carried to that moment is measured against the new swing instead.
         """
         if measured is None:
             return schedule.reference(start_s)
-        reference_now = schedule.reference(t)
-        error, rate = measured[0] - reference_now.q, measured[1] - reference_now.v
-        now = t
-        for takes_over in sorted({s.start_time_s for s in schedule.swings if t < s.start_time_s <= start_s}):
+        now = read_s = measured.time_s
+        reference_now = schedule.reference(now)
+        error, rate = measured.q - reference_now.q, measured.v - reference_now.v
+        for takes_over in sorted({s.start_time_s for s in schedule.swings if read_s < s.start_time_s <= start_s}):
             error, rate = propagate_tracking_error(error, rate, self._kp, self._kd, takes_over - now)
             handing_over = evaluate_swing(schedule.active_swing(takes_over - HANDOVER_PROBE_S), schedule.hold_q,
                                           takes_over)
