@@ -194,3 +194,16 @@ def test_bad_cameras_are_refused_naming_the_field(text, field):
     with pytest.raises(ScenarioError) as error:
         load_scenario(text=text)
     assert str(error.value).startswith(field)
+
+
+def test_a_camera_view_sees_a_sphere_where_any_of_it_is_in_its_image_and_depth_range():
+    from fruitninja.perception.camera import CameraView
+
+    (config,) = load_scenario(text="{cameras: [{}]}").cameras  # 5 m above the dojo, looking down
+    view = CameraView.from_config(config)
+    x, y, z = config.position_W
+    assert view.sees_sphere(np.array([x, y, 1.0]), 0.075)
+    assert not view.sees_sphere(np.array([x, y + 1.5, 4.0]), 0.075)  # 1 m below the camera, 1.5 m aside
+    assert view.sees_sphere(np.array([x, y + 0.6, 4.0]), 0.075)  # ... within its field there
+    assert not view.sees_sphere(np.array([x, y, z + 1.0]), 0.075)  # behind it
+    assert not view.sees_sphere(np.array([x, y, z - 12.0]), 0.075)  # beyond its depth range

@@ -455,6 +455,36 @@ def test_track_coasts_for_max_coast_s_and_no_longer():
     assert len(tracker.update(CONFIG.max_coast_s + 1e-9, []).tracks) == 0
 
 
+def test_a_track_out_of_every_view_coasts_on_its_prediction_and_keeps_its_id():
+    """Above the top camera's field at its apex a fruit cannot be seen: its track coasts on its ballistic
+    prediction, still published, and takes up the fruit again as it falls back into view (the same id, the
+    plan made for it kept). Missed where the rig could see it, a track is dropped after ``max_coast_s`` as
+    before; and no track coasts longer than ``max_coast_out_of_view_s``."""
+    times = np.arange(60) / 30.0
+    flight = _flight(P0, V0, times)
+
+    def below(height):
+        return lambda centre, radius: centre[2] - radius < height
+
+    in_view = flight[:, 2] < 1.8  # out of view for about 0.8 s around the apex (2.6 m)
+    assert 0.6 < np.sum(~in_view) / 30.0 < 1.0
+    for sees, ids in ((below(1.8), [0]), (None, [1]), (lambda centre, radius: True, [1])):
+        tracker, published = BallisticTracker(CONFIG), set()
+        for t, p, seen in zip(times, flight, in_view, strict=True):
+            tracker = tracker.update(t, [_detection(p, 0.001)] if seen else [], sees)
+            published |= {prediction.fruit_id for prediction in tracker.predictions()}
+        assert [prediction.fruit_id for prediction in tracker.predictions()] == ids
+        assert published == ({0} if ids == [0] else {0, 1})
+    tracker = BallisticTracker(CONFIG)
+    for t, p in zip(times[:10], flight[:10], strict=True):
+        tracker = tracker.update(t, [_detection(p, 0.001)])
+    frames = times[9] + np.arange(1, 100) / 30.0
+    for t in frames[frames <= times[9] + CONFIG.max_coast_out_of_view_s + 1e-9]:
+        tracker = tracker.update(t, [], lambda centre, radius: False)
+        assert len(tracker.tracks) == 1
+    assert tracker.update(t + 1.0 / 30.0, [], lambda centre, radius: False).tracks == ()
+
+
 def test_track_of_one_observation_gates_by_the_fastest_flight():
     """With one observation the next may be anywhere an object could fly: within gate + max speed·dt it
     joins the track, beyond it starts another."""

@@ -116,6 +116,37 @@ def camera_pose_W(config: CameraConfig) -> RigidTransform:
     return RigidTransform(RollPitchYaw(np.deg2rad(config.rpy_deg)), np.asarray(config.position_W, float))
 
 
+@dataclass(frozen=True)
+class CameraView:
+    """What one camera of the rig can see: its full image's intrinsics, its pose X_CW (W in the camera's
+    optical frame) and its depth range (m)."""
+
+    intrinsics: Intrinsics
+    X_CW: RigidTransform
+    depth_range_m: tuple[float, float]
+
+    @staticmethod
+    def from_config(config: CameraConfig) -> CameraView:
+        """The view of the configured camera."""
+        return CameraView(Intrinsics.from_config(config), camera_pose_W(config).inverse(),
+                          (float(config.depth_range_m[0]), float(config.depth_range_m[1])))
+
+    def sees_sphere(self, centre_W: np.ndarray, radius_m: float) -> bool:
+        """Whether any of a sphere (centre in W, radius, m) lies within the image and the depth range: what
+        the camera could show of it, occlusion aside."""
+        k = self.intrinsics
+        x, y, z = self.X_CW.multiply(np.asarray(centre_W, dtype=float))
+        near, far = self.depth_range_m
+        if z + radius_m < near or z - radius_m > far:
+            return False
+        if z - radius_m <= 0.05:
+            return z + radius_m > 0.0  # reaching the camera's plane: taken as seen
+        # The sphere's image lies within its bounding box's, whose extremes are at its corners.
+        us = [k.fx * (x + sx * radius_m) / (z + sz * radius_m) + k.cx for sx in (-1, 1) for sz in (-1, 1)]
+        vs = [k.fy * (y + sy * radius_m) / (z + sz * radius_m) + k.cy for sy in (-1, 1) for sz in (-1, 1)]
+        return max(us) >= 0.0 and min(us) <= k.width - 1 and max(vs) >= 0.0 and min(vs) <= k.height - 1
+
+
 def add_renderer(scene_graph: SceneGraph) -> None:
     """Give ``scene_graph`` the VTK render engine, once.
 

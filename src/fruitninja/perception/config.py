@@ -76,6 +76,10 @@ class PerceptionConfig:
     # Tracker: published after this many observations; dropped after this long unseen (s).
     min_observations: int = setting(3, "[3, 1000]")
     max_coast_s: float = setting(0.3, "(0, 10]")
+    # A track whose prediction lies outside every camera's view (a fruit rising above the top camera's
+    # field) cannot be seen there: unseen, it coasts on that prediction, still published, up to this long
+    # (s); only the frames that could have seen it count towards ``max_coast_s``.
+    max_coast_out_of_view_s: float = setting(1.5, "(0, 10]")
     # Association gate around a track's predicted position (m), widened by its uncertainty, and the
     # fastest fruit a new track's second observation may imply (m/s).
     gate_m: float = setting(0.1, "(0, 5]")

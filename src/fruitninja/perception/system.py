@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, State
 
-from fruitninja.perception.camera import CameraFrame, Intrinsics, camera_pose_W, depth_noise_per_m2
+from fruitninja.perception.camera import CameraFrame, CameraView, Intrinsics, camera_pose_W, depth_noise_per_m2
 from fruitninja.perception.config import CameraConfig, PerceptionConfig
 from fruitninja.perception.detection import Detector, KindModel
 from fruitninja.perception.detectors import make_detector
@@ -103,6 +103,7 @@ class PerceptionSystem(CollectableLeafSystem):
                           depth_noise_per_m2(Intrinsics.from_config(camera), camera))
             for camera in cameras]
         self._X_WC = [camera_pose_W(camera) for camera in cameras]
+        self._views = [CameraView.from_config(camera) for camera in cameras]
         self._frame_ports = [self.DeclareAbstractInputPort(f"frame_{index}", AbstractValue.Make(object()))
                              for index in range(len(cameras))]
         self._cuts_port = self.DeclareAbstractInputPort("cut_events", AbstractValue.Make(()))
@@ -146,7 +147,7 @@ class PerceptionSystem(CollectableLeafSystem):
                                                                     frame.X_WC)
         if index:
             detections = [replace(d, camera=index) for d in detections]
-        tracker = tracker.update(t, detections)
+        tracker = tracker.update(t, detections, self._rig_sees)
         predictions = tuple(tracker.predictions())
         elapsed = time.perf_counter() - started
         latency = elapsed if self._config.measured_latency else self._config.latency_s
@@ -155,6 +156,9 @@ class PerceptionSystem(CollectableLeafSystem):
         value.set_value(PerceptionState(
             tracker=tracker, publications=(*current.publications, Publication(t, t + latency, index, predictions)),
             costs=tuple(costs)))
+
+    def _rig_sees(self, centre_W: np.ndarray, radius_m: float) -> bool:
+        return any(view.sees_sphere(centre_W, radius_m) for view in self._views)
 
     def report(self, context: Context) -> dict:
         """What perception cost in the episode so far, per camera: frames taken and rendered, the share of

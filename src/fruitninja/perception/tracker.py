@@ -23,6 +23,7 @@ W frame, metres, seconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -120,10 +121,16 @@ class Track:
     fit: TrackFit
     cut_time_s: float | None = None
     piece_of: int | None = None
+    # The last frame (sim time, s) that could not have seen it: its prediction outside every camera's view.
+    out_of_view_s: float = -math.inf
 
     @property
     def last_time(self) -> float:
         return self.observations[-1].time_s
+
+    def missed_for(self, time_s: float) -> float:
+        """How long (s) before ``time_s`` the track has gone unseen in frames that could have seen it."""
+        return time_s - max(self.last_time, self.out_of_view_s)
 
     @property
     def is_piece(self) -> bool:
@@ -239,9 +246,17 @@ class BallisticTracker:
         return self
 
     # -- frames ------------------------------------------------------------------------------------
-    def update(self, time_s: float, detections: list[Detection]) -> BallisticTracker:
-        """The tracker after the detections of one camera's image taken at sim time ``time_s`` (s)."""
-        tracks = [track for track in self.tracks if time_s - track.last_time <= self.config.max_coast_s]
+    def update(self, time_s: float, detections: list[Detection],
+               sees: Callable[[np.ndarray, float], bool] | None = None) -> BallisticTracker:
+        """The tracker after the detections of one camera's image taken at sim time ``time_s`` (s).
+
+        ``sees(centre_W, radius_m)`` says whether any camera of the rig could see a sphere there (None: every
+        track is taken as in view). A track left unseen by this image while its prediction is out of every
+        view is not missed: it coasts (see ``PerceptionConfig.max_coast_out_of_view_s``).
+        """
+        config = self.config
+        tracks = [track for track in self.tracks if track.missed_for(time_s) <= config.max_coast_s
+                  and time_s - track.last_time <= max(config.max_coast_s, config.max_coast_out_of_view_s)]
         unmatched = list(range(len(detections)))
         predicted = [track.fit.predict(time_s) for track in tracks]
         if tracks and detections:
@@ -266,6 +281,10 @@ class BallisticTracker:
                     tracks[row] = self._extended(tracks[row], time_s, detections[col])
                     matched.add(col)
             unmatched = [i for i in unmatched if i not in matched]
+        if sees is not None:
+            for index, (track, (position, _)) in enumerate(zip(tracks, predicted, strict=True)):
+                if track.last_time < time_s and not sees(position, track.fit.radius_m):
+                    tracks[index] = replace(track, out_of_view_s=time_s)
         next_id = self.next_id
         for index in unmatched:
             detection = detections[index]
