@@ -131,20 +131,29 @@ class CameraView:
         return CameraView(Intrinsics.from_config(config), camera_pose_W(config).inverse(),
                           (float(config.depth_range_m[0]), float(config.depth_range_m[1])))
 
+    def image_box(self, centre_W: np.ndarray, radius_m: float) -> tuple[float, float, float, float] | None:
+        """Pixel box (u_min, v_min, u_max, v_max) of the full image that holds the image of a sphere (centre
+        in W, radius, m): None when the sphere lies out of the depth range, unbounded (±inf) when it reaches
+        the camera's plane (no simple bound)."""
+        x, y, z = self.X_CW.multiply(np.asarray(centre_W, dtype=float))
+        r = radius_m
+        near, far = self.depth_range_m
+        if z + r < near or z - r > far:
+            return None  # nothing of it is measured
+        if z - r <= 0.05:
+            return -math.inf, -math.inf, math.inf, math.inf
+        # X/Z and Y/Z over the sphere's bounding box are extreme at its corners.
+        xs = [(x + sx * r) / (z + sz * r) for sx in (-1, 1) for sz in (-1, 1)]
+        ys = [(y + sy * r) / (z + sz * r) for sy in (-1, 1) for sz in (-1, 1)]
+        k = self.intrinsics
+        return k.fx * min(xs) + k.cx, k.fy * min(ys) + k.cy, k.fx * max(xs) + k.cx, k.fy * max(ys) + k.cy
+
     def sees_sphere(self, centre_W: np.ndarray, radius_m: float) -> bool:
         """Whether any of a sphere (centre in W, radius, m) lies within the image and the depth range: what
         the camera could show of it, occlusion aside."""
+        box = self.image_box(centre_W, radius_m)
         k = self.intrinsics
-        x, y, z = self.X_CW.multiply(np.asarray(centre_W, dtype=float))
-        near, far = self.depth_range_m
-        if z + radius_m < near or z - radius_m > far:
-            return False
-        if z - radius_m <= 0.05:
-            return z + radius_m > 0.0  # reaching the camera's plane: taken as seen
-        # The sphere's image lies within its bounding box's, whose extremes are at its corners.
-        us = [k.fx * (x + sx * radius_m) / (z + sz * radius_m) + k.cx for sx in (-1, 1) for sz in (-1, 1)]
-        vs = [k.fy * (y + sy * radius_m) / (z + sz * radius_m) + k.cy for sy in (-1, 1) for sz in (-1, 1)]
-        return max(us) >= 0.0 and min(us) <= k.width - 1 and max(vs) >= 0.0 and min(vs) <= k.height - 1
+        return box is not None and box[2] >= 0 and box[3] >= 0 and box[0] <= k.width - 1 and box[1] <= k.height - 1
 
 
 def add_renderer(scene_graph: SceneGraph) -> None:
@@ -260,7 +269,7 @@ class RigCamera(CollectableLeafSystem):
         self._intrinsics = Intrinsics.from_config(config)
         self._info = camera_info(config)
         self._X_WC = camera_pose_W(config)
-        self._X_CW = self._X_WC.inverse()
+        self._view = CameraView.from_config(config)
         self._k_noise = depth_noise_per_m2(self._intrinsics, config)
         self._full_cameras = render_cameras(config)
         self._seed_index = self.DeclareAbstractParameter(AbstractValue.Make(int(seed)))
@@ -292,19 +301,13 @@ class RigCamera(CollectableLeafSystem):
         k = self._intrinsics
         if self._config.full_frame:
             return 0, 0, k.width, k.height
-        near, far = self._config.depth_range_m
         boxes = []
         for item in self._objects:
-            centre = self._X_CW.multiply(query.GetPoseInWorld(item.frame_id).translation())
-            r = item.bound_radius_m
-            if centre[2] + r < near or centre[2] - r > far:
+            box = self._view.image_box(query.GetPoseInWorld(item.frame_id).translation(), item.bound_radius_m)
+            if box is None:
                 continue  # out of the depth range: nothing of it is measured
-            if centre[2] - r <= 0.05:
-                return 0, 0, k.width, k.height  # reaches the camera's plane: no simple bound
-            # X/Z and Y/Z over the sphere's bounding box are extreme at its corners.
-            xs = [(centre[0] + sx * r) / (centre[2] + sz * r) for sx in (-1, 1) for sz in (-1, 1)]
-            ys = [(centre[1] + sy * r) / (centre[2] + sz * r) for sy in (-1, 1) for sz in (-1, 1)]
-            box = (k.fx * min(xs) + k.cx, k.fy * min(ys) + k.cy, k.fx * max(xs) + k.cx, k.fy * max(ys) + k.cy)
+            if not math.isfinite(box[0]):
+                return 0, 0, k.width, k.height  # reaches the camera's plane
             if box[2] < 0 or box[3] < 0 or box[0] > k.width - 1 or box[1] > k.height - 1:
                 continue  # out of the field of view
             boxes.append(box)

@@ -61,13 +61,12 @@ def add_prediction_source(builder: DiagramBuilder, dojo: Dojo, scenario: Scenari
         oracle = builder.AddNamedSystem("oracle", OraclePredictor(launches))
         return oracle.get_output_port()
     objects = object_frames(dojo)
-    plant = dojo.plant
     colors = [fruit.spec.rgba for fruit in dojo.fruits if not fruit.spec.is_bomb]
     perception = builder.AddNamedSystem("perception", PerceptionSystem(
         scenario.cameras, scenario.perception, scenario_kinds(scenario), colors))
     for index, config in enumerate(scenario.cameras):
         camera = add_rig_camera(builder, dojo.scene_graph, config, index, objects, scenario.seed,
-                                plant.time_step())
+                                dojo.plant.time_step())
         builder.Connect(camera.GetOutputPort("frame"), perception.GetInputPort(f"frame_{index}"))
     if cut_events is not None:
         builder.Connect(cut_events, perception.GetInputPort("cut_events"))
