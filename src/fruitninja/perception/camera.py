@@ -148,12 +148,16 @@ class CameraView:
         k = self.intrinsics
         return k.fx * min(xs) + k.cx, k.fy * min(ys) + k.cy, k.fx * max(xs) + k.cx, k.fy * max(ys) + k.cy
 
+    def overlaps_image(self, box: tuple[float, float, float, float]) -> bool:
+        """Whether a pixel box (u_min, v_min, u_max, v_max) reaches into the full image."""
+        k = self.intrinsics
+        return box[2] >= 0 and box[3] >= 0 and box[0] <= k.width - 1 and box[1] <= k.height - 1
+
     def sees_sphere(self, centre_W: np.ndarray, radius_m: float) -> bool:
         """Whether any of a sphere (centre in W, radius, m) lies within the image and the depth range: what
         the camera could show of it, occlusion aside."""
         box = self.image_box(centre_W, radius_m)
-        k = self.intrinsics
-        return box is not None and box[2] >= 0 and box[3] >= 0 and box[0] <= k.width - 1 and box[1] <= k.height - 1
+        return box is not None and self.overlaps_image(box)
 
 
 def add_renderer(scene_graph: SceneGraph) -> None:
@@ -308,7 +312,7 @@ class RigCamera(CollectableLeafSystem):
                 continue  # out of the depth range: nothing of it is measured
             if not math.isfinite(box[0]):
                 return 0, 0, k.width, k.height  # reaches the camera's plane
-            if box[2] < 0 or box[3] < 0 or box[0] > k.width - 1 or box[1] > k.height - 1:
+            if not self._view.overlaps_image(box):
                 continue  # out of the field of view
             boxes.append(box)
         if not boxes:
