@@ -1,6 +1,7 @@
 """The blade's clearance of predicted paths (``planning.clearance``): where the blade is along a motion, the
 gap between its box and a sphere, the margin a fruit or a bomb needs (growing with the prediction's
-uncertainty, capped), and the early-strike check of the fruit being cut."""
+uncertainty, capped), and the early-strike check of the fruit being cut (with its uncertainty where the
+blade passes it soon)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from fruitninja.planning.clearance import (
     REST_SAMPLE_SPACING_S,
     TARGET_CLEARANCE_CUTOFF_S,
     TARGET_CLEARANCE_M,
+    TARGET_UNCERTAINTY_HORIZON_S,
     UNCERTAINTY_CAP_M,
     BladeSweep,
     Clearance,
@@ -191,6 +193,24 @@ def test_strikes_target_early_is_false_when_the_whole_sweep_is_within_the_cutoff
     sweep = _sweep_around(ninja, prediction, [0.43, 0.44, 0.45], [(0.0, 0.0, 0.0)] * 3)
     assert not clearance.strikes_target_early(sweep, prediction, 0.45)
     assert clearance.strikes_target_early(sweep, prediction, 0.45 + TARGET_CLEARANCE_CUTOFF_S + 0.005)
+
+
+def test_strikes_target_early_keeps_two_sigma_of_a_fruit_passing_soon(ninja, clearance):
+    """Passing the fruit being cut well before its cut (a fruit rising fast through the arm's way to a cut on
+    its way down), the blade keeps TARGET_CLEARANCE_M plus the prediction's 2σ there when that passage is
+    within TARGET_UNCERTAINTY_HORIZON_S of the track's last frame; further ahead, later frames will know better, and
+    TARGET_CLEARANCE_M alone counts."""
+    unsure = _prediction(_covariance(1e-3, 0.0, 0.0))
+    two_sigma = 2.0 * unsure.position_std_at(0.0)
+    gap = TARGET_CLEARANCE_M + 0.5 * two_sigma
+    cut = 1.5
+    assert clearance.strikes_target_early(_strike_sweep(ninja, unsure, 0.2, gap), unsure, cut)
+    assert not clearance.strikes_target_early(_strike_sweep(ninja, unsure, 0.2, TARGET_CLEARANCE_M + two_sigma
+                                                            + 1e-4), unsure, cut)
+    assert not clearance.strikes_target_early(_strike_sweep(ninja, unsure, TARGET_UNCERTAINTY_HORIZON_S + 0.05, gap),
+                                              unsure, cut)
+    sure = _prediction()
+    assert not clearance.strikes_target_early(_strike_sweep(ninja, sure, 0.2, gap), sure, cut)
 
 
 def _moving_segment(ninja, duration: float) -> Segment:

@@ -34,6 +34,12 @@ TARGET_CLEARANCE_CUTOFF_S = 0.03
 """Before the last TARGET_CLEARANCE_CUTOFF_S (s) of a swing into a fruit, the blade keeps this far (m) from
 it: a wind-up that swept through the fruit would knock it, and the arm, about."""
 
+TARGET_UNCERTAINTY_HORIZON_S = 0.3
+"""… and, where it passes that fruit within this long (s) after the track's last frame, 2σ of the fruit's
+centre more, uncapped: a fruit launched fast rises through the arm's way to a cut on its way down a few
+tenths of a second after it is first seen, and by the time later frames sharpen its track the arm could no
+longer get out of the way."""
+
 UNCERTAINTY_CAP_M = 0.06
 """The uncertainty added to a margin is 2σ of the predicted centre, at most this (m): a fresh, vague track
 would otherwise block the whole workspace."""
@@ -155,13 +161,18 @@ class Clearance:
         if prediction.fallen_pieces:
             spread = PIECES_SPREAD_MPS * np.maximum(sweep.times - prediction.reference_time_s, 0.0)
             base = PIECES_CLEARANCE_M + np.minimum(spread, PIECES_SPREAD_CAP_M)
+        return base + np.minimum(Clearance.uncertainty(sweep.times, prediction), UNCERTAINTY_CAP_M)
+
+    @staticmethod
+    def uncertainty(times: np.ndarray, prediction: FruitPrediction) -> np.ndarray:
+        """2σ (m) of ``prediction``'s centre at sim times ``times`` (s), from its covariance (0 without one)."""
         covariance = prediction.covariance
         if not np.any(covariance):
-            return np.broadcast_to(base, (len(sweep.times),)).astype(float)
-        dt = sweep.times - prediction.reference_time_s
+            return np.zeros(len(times))
+        dt = times - prediction.reference_time_s
         variance = (np.trace(covariance[:3, :3]) + 2.0 * dt * np.trace(covariance[:3, 3:])
                     + dt**2 * np.trace(covariance[3:, 3:]))
-        return base + np.minimum(2.0 * np.sqrt(np.maximum(variance, 0.0)), UNCERTAINTY_CAP_M)
+        return 2.0 * np.sqrt(np.maximum(variance, 0.0))
 
     def collides(self, sweep: BladeSweep, prediction: FruitPrediction) -> bool:
         """True when the blade comes within its margin of the object anywhere along ``sweep``."""
@@ -181,10 +192,17 @@ class Clearance:
         return Harm(touched, len(bombs), round(intrusion, 2), len(too_close))
 
     def strikes_target_early(self, sweep: BladeSweep, prediction: FruitPrediction, cut_time_s: float) -> bool:
-        """True when the blade comes within ``TARGET_CLEARANCE_M`` of the fruit it is swinging at before the
-        last ``TARGET_CLEARANCE_CUTOFF_S`` of the approach."""
+        """True when the blade comes too close to the fruit it is swinging at before the cut (see
+        ``too_close_to_target``)."""
+        return bool(np.any(self.too_close_to_target(sweep, prediction, cut_time_s)))
+
+    def too_close_to_target(self, sweep: BladeSweep, prediction: FruitPrediction, cut_time_s: float) -> np.ndarray:
+        """Per sample of ``sweep``, whether the blade is within ``TARGET_CLEARANCE_M`` of the fruit it is
+        swinging at before the last ``TARGET_CLEARANCE_CUTOFF_S`` of the approach, plus 2σ of the fruit's
+        centre where that sample is within ``TARGET_UNCERTAINTY_HORIZON_S`` of the track's last frame."""
         before = sweep.times < cut_time_s - TARGET_CLEARANCE_CUTOFF_S
         if not np.any(before):
-            return False
-        gaps = self.gaps(sweep, prediction)[before]
-        return bool(np.any(gaps < TARGET_CLEARANCE_M))
+            return before
+        near = before & (sweep.times - prediction.reference_time_s <= TARGET_UNCERTAINTY_HORIZON_S)
+        margin = TARGET_CLEARANCE_M + np.where(near, self.uncertainty(sweep.times, prediction), 0.0)
+        return before & (self.gaps(sweep, prediction) < margin)

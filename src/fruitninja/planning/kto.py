@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.trajectories import BsplineTrajectory
 
-from fruitninja.planning.clearance import TARGET_CLEARANCE_CUTOFF_S, TARGET_CLEARANCE_M, BladeSweep
+from fruitninja.planning.clearance import BladeSweep
 from fruitninja.planning.motion import ArmState, Segment, chain_trajectory, sample_trajectory
 from fruitninja.planning.sequence import Candidate
 from fruitninja.planning.spline_qp import PathBound, SplineQp
@@ -123,10 +123,8 @@ class KtoPlanner(WavePlanner):
         cut_time = {cut.fruit_id: cut.time_s for cut in cuts}
         bad = np.zeros(len(sweep.times), dtype=bool)
         for obj in problem.objects:
-            gaps = self.clearance.gaps(sweep, obj)
             if obj.fruit_id in cut_time:
-                before = sweep.times < cut_time[obj.fruit_id] - TARGET_CLEARANCE_CUTOFF_S
-                bad |= before & (gaps < TARGET_CLEARANCE_M)
+                bad |= self.clearance.too_close_to_target(sweep, obj, cut_time[obj.fruit_id])
             else:
-                bad |= gaps < self.clearance.margins(sweep, obj)
+                bad |= self.clearance.gaps(sweep, obj) < self.clearance.margins(sweep, obj)
         return sweep.times[bad]
