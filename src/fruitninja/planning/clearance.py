@@ -3,7 +3,8 @@ bomb, the fruit it is cutting before the moment of the cut, and, at rest, everyt
 
 Only the blade has collision geometry (see ``fruitninja.world``), so clearance is the distance between the
 blade's box in K and each object's sphere on its predicted path, sampled along the motion. The margin grows
-with the prediction's uncertainty (2σ of the predicted centre, capped). World frame W, metres, seconds.
+with the prediction's uncertainty (2σ of the predicted centre, capped); the fruit being cut, where the blade
+passes it soon, with its whole 2σ. World frame W, metres, seconds.
 """
 
 from __future__ import annotations
