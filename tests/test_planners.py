@@ -660,6 +660,18 @@ def test_a_dodge_under_way_that_is_no_longer_clear_carries_on_unless_a_new_endin
     assert kept.trajectory is None and kept.message.startswith("the dodge under way carries on"), kept.message
 
 
+def _swing_under_way(ninja, solver):
+    """The planner, the request of seed 7's fruit, its swing, a moment 30% of the way from the swing's start
+    to its cut (s), and a moment half-way from then (with the plan's latency) to just before the cut (s)."""
+    plan_swing = _planner(ninja, solver)
+    request = _request(ninja, 7)
+    swing = plan_swing(request)
+    assert swing.success, swing.message
+    cut_s = swing.cuts[0].time_s
+    now = swing.start_time_s + 0.3 * (cut_s - swing.start_time_s)
+    return plan_swing, request, swing, now, 0.5 * (now + 0.1 + cut_s - 0.05)
+
+
 def _mid_swing(ninja, request: PlanRequest, swing, now: float, *others: FruitPrediction) -> PlanRequest:
     """``request`` re-asked at sim time ``now`` (s) from the arm under way on ``swing`` (from home), with the
     objects ``others`` in view beside its fruit."""
@@ -679,13 +691,8 @@ def test_a_swing_that_would_strike_an_object_seen_late_is_not_carried_on(ninja, 
     from fruitninja.planning.clearance import BladeSweep, Clearance
     from fruitninja.planning.system import SwingPlannerSystem
 
-    plan_swing = _planner(ninja, solver)
-    request = _request(ninja, 7)
-    swing = plan_swing(request)
-    assert swing.success, swing.message
+    plan_swing, request, swing, now, hit_s = _swing_under_way(ninja, solver)
     cut_s = swing.cuts[0].time_s
-    now = swing.start_time_s + 0.3 * (cut_s - swing.start_time_s)
-    hit_s = 0.5 * (now + 0.1 + cut_s - 0.05)
     blade_W = ninja.katana_pose(evaluate_swing(swing, ninja.home_q, hit_s)[0]).multiply(
         np.asarray(ninja.blade.centre_K, dtype=float))
     rising = FruitPrediction(fruit_id=9, reference_time_s=hit_s, position_W=blade_W,
@@ -835,3 +842,73 @@ def test_a_fruit_rising_through_the_resting_blade_is_met_by_a_motion_that_leaves
     move = planner(dataclasses.replace(request, prediction=unsure, predictions=(unsure,), decide_again_s=0.083))
     assert move.purpose == "ready" and not move.cuts and move.ready_cut.fruit_id == 0, move.message
     assert move.start_time_s <= 0.05 + 1e-9 and move.end_time_s < arrives_s
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_bomb_rising_into_the_stopping_blade_is_met_by_a_swerve(ninja, solver):
+    """A bomb seen late rises through where the blade would come to rest, just as it would: braking first
+    (every stop-first ending) leaves the blade in its way. The plan swerves instead, straight from the moving
+    arm to a pose a little off on a joint or two, and keeps the blade off the bomb all the way and at rest."""
+    from fruitninja.planning.clearance import BladeSweep, Clearance
+    from fruitninja.planning.motion import stop_segment
+
+    plan_swing, request, swing, now, _ = _swing_under_way(ninja, solver)
+    q, v, a = evaluate_swing(swing, ninja.home_q, now)
+    stop = stop_segment(ArmState(q, v, a), plan_swing.limits)
+    assert stop is not None
+    stopped_s = now + stop.duration
+    blade_W = ninja.katana_pose(stop.end.q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
+    bomb = FruitPrediction(fruit_id=9, reference_time_s=stopped_s + 0.05, position_W=blade_W,
+                           velocity_W=np.array([0.0, 0.0, 4.0]), radius_m=0.06, is_bomb=True)
+    clearance = Clearance(ninja)
+    stopped = BladeSweep.resting(ninja, stop.end.q, stopped_s, 0.5)
+    assert np.any(clearance.gaps(stopped, bomb) <= 0.0), "the stopped blade is in the bomb's way"
+
+    moving = _mid_swing(ninja, request, swing, now, bomb)
+    plan = plan_swing(dataclasses.replace(moving, prediction=bomb, predictions=(bomb,), previous=None))
+    assert plan.purpose == "dodge" and plan.trajectory is not None and not plan.cuts, plan.message
+    assert plan.start_time_s == pytest.approx(now)
+    sweep, end_q = plan_swing._sweep_of(plan, plan.start_time_s)
+    at_rest = BladeSweep.resting(ninja, end_q, plan.end_time_s, 1.0)
+    for part in (sweep, at_rest):
+        assert np.all(clearance.gaps(part, bomb) > 0.0), "the swerve keeps the blade off the bomb"
+    assert np.max(np.abs(end_q - stop.end.q)) > 0.3, "the arm ends away from where braking would leave it"
+
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_swing_passing_within_a_bombs_margin_is_a_strike_and_a_fruits_not(ninja, solver):
+    """The rest of the swing under way passes a bomb seen late within its margin without touching it: touching
+    a bomb ends the round, so a re-plan that keeps off it says the swing would pass too close to it (and the
+    planner system does not carry the swing on in its place). A fruit in the same place is no strike: only a
+    fruit the blade meets is."""
+    from fruitninja.planning.clearance import BOMB_CLEARANCE_M, BladeSweep, Clearance
+
+    plan_swing, request, swing, now, near_s = _swing_under_way(ninja, solver)
+    R_WK, p_WK = (lambda X: (X.rotation().matrix(), X.translation()))(
+        ninja.katana_pose(evaluate_swing(swing, ninja.home_q, near_s)[0]))
+    centre_W = p_WK + R_WK @ np.asarray(ninja.blade.centre_K, dtype=float)
+    duration = swing.end_time_s - now
+    local = np.linspace(0.0, duration, 400)
+    rotations, origins = ninja.katana_poses(swing.trajectory.vector_values(now - swing.start_time_s + local).T)
+    under_way = BladeSweep(now + local, rotations, origins)
+
+    def beside(side: float, share: float) -> FruitPrediction:
+        """A bomb at rest beside the blade's face at ``near_s``, ``share`` of the bomb's margin off it."""
+        radius = 0.05
+        offset = 0.5 * ninja.blade.thickness + radius + share * BOMB_CLEARANCE_M
+        return FruitPrediction(fruit_id=9, reference_time_s=near_s, position_W=centre_W + side * offset * R_WK[:, 2],
+                               velocity_W=np.zeros(3), radius_m=radius, is_bomb=True)
+
+    # The side and distance where the blade's way passes the bomb within its margin, not touching it.
+    within = [b for b in (beside(side, share) for side in (1.0, -1.0) for share in (0.5, 0.8, 1.2, 1.6))
+              if 0.1 * BOMB_CLEARANCE_M < Clearance(ninja).gaps(under_way, b).min() < 0.9 * BOMB_CLEARANCE_M]
+    assert within, "some place beside the blade's way is within the bomb's margin"
+    bomb = within[0]
+
+    again = plan_swing(_mid_swing(ninja, request, swing, now, bomb))
+    assert again.under_way_strikes == (9,), again.message
+    assert "the swing under way would strike or pass too close to the bomb 9" in again.message, again.message
+    fruit = dataclasses.replace(bomb, is_bomb=False)
+    calm = plan_swing(_mid_swing(ninja, request, swing, now, fruit))
+    assert calm.under_way_strikes == (), calm.message

@@ -60,6 +60,7 @@ from fruitninja.planning.motion import (
     natural_end_acceleration,
     ready_pose,
     rest_to_rest_segment,
+    shortest_segment,
     stop_segment,
     swing_from_rest,
 )
@@ -131,6 +132,17 @@ LOCAL_DODGES = ((1, -0.5), (1, 0.5), (3, -0.5), (3, 0.5), (0, -0.6), (0, 0.6))
 """When neither resting nor any of ``DODGE_POSES`` keeps the blade clear: short moves from where the arm comes to
 rest, (joint index, rad), on the shoulder (A2), the elbow (A4) and the base (A1), the joints that move the
 blade furthest soonest (a move to a dodge pose, turning the wrist too, takes up to 1.6 s)."""
+
+SWERVE_OFFSET_RAD = 0.6
+SWERVES = (tuple(((joint,), (sign * SWERVE_OFFSET_RAD,)) for joint in range(7) for sign in (1.0, -1.0))
+           + tuple(((a, b), (sa * SWERVE_OFFSET_RAD, sb * SWERVE_OFFSET_RAD))
+                   for a in range(7) for b in range(a + 1, 7) for sa in (1.0, -1.0) for sb in (1.0, -1.0)))
+"""When every ending above would meet a fruit or come within a bomb's margin (or none is possible and the
+motion under way would), at the start of a plan: moves straight from the arm's state, with no stop first, to
+rest SWERVE_OFFSET_RAD from where it is on one joint or two, ((joint indices), (offsets, rad)). An object seen
+late (a bomb rising from below into the arm) meets the blade within a few tenths of a second; braking first
+leaves the blade where it was for most of that time, and the wrist's own turns (A7 swings the long blade
+through its plane) clear it soonest."""
 
 REFERENCE_GRID_RAD = 0.1
 """The resting pose cut states are chosen near is rounded to this grid (rad)."""
@@ -272,7 +284,7 @@ class WavePlanner:
                              message="nothing to cut, and the blade rests clear of the falling pieces")
             plan.solve_time_s = time.perf_counter() - started
             return plan
-        aimed_at = self._aimed_at(problem)
+        aimed_at = self.aimed_at_by_under_way(problem)
         for _ in range(MAX_BUILD_ROUNDS):
             found = search(problem, problem.root, problem.fruits, under_way=aimed_at)
             problem.reached = found.reached
@@ -511,7 +523,7 @@ class WavePlanner:
         return plan
 
     @staticmethod
-    def _aimed_at(problem: PlanningRound) -> frozenset[int]:
+    def aimed_at_by_under_way(problem: PlanningRound) -> frozenset[int]:
         """The fruit the swing under way is still to cut (none while the arm rests or moves without cuts)."""
         previous = problem.request.previous
         if previous is None or not previous.success or problem.start.resting:
@@ -543,22 +555,34 @@ class WavePlanner:
         rotations, origins = self.ninja.katana_poses(q)
         return BladeSweep(plan.start_time_s + local, rotations, origins), q[-1]
 
-    def _note_strikes_avoided(self, problem: PlanningRound, plan: SwingPlan, aimed_at: frozenset[int]) -> None:
-        """Record in ``plan`` (``under_way_strikes``) the objects in view that the rest of the swing under way
-        is predicted to strike (its blade meeting them, not just passing within the margin; a fruit passing
-        where one of its cuts aims is taken for that cut's fruit) and that ``plan``'s own motion cuts or does
-        not touch: such a swing is not carried on in place of ``plan`` (a fruit rising into it would be bumped
-        and knock the arm past its speed limits, see ``system``)."""
+    def struck_under_way(self, problem: PlanningRound, aimed_at: frozenset[int]
+                         ) -> tuple[BladeSweep | None, list[FruitPrediction], set[int]]:
+        """The rest of the motion under way (None when the arm is not moving on a plan), the objects in view it
+        is predicted to strike and the ids of those it meets, see ``_note_strikes_avoided``."""
         previous = problem.request.previous
-        if plan.trajectory is None or previous is None or previous.trajectory is None:
-            return
+        if previous is None or previous.trajectory is None or previous.end_time_s <= problem.now_s:
+            return None, [], set()
         under_way, _ = self._sweep_of(previous, problem.now_s)
         upcoming = [c for c in previous.cuts if c.time_s > problem.now_s]
         # A fruit tracked twice (or again under a new id) is met where the swing aims: that is its cut.
-        struck = [o for o in problem.objects
+        others = [o for o in problem.objects
                   if o.fruit_id not in aimed_at and not o.fallen_pieces
-                  and (o.is_bomb or not any(c.aims_at(o) for c in upcoming))
-                  and np.any(self.clearance.gaps(under_way, o) <= 0.0)]
+                  and (o.is_bomb or not any(c.aims_at(o) for c in upcoming))]
+        touched = {o.fruit_id for o in others if np.any(self.clearance.gaps(under_way, o) <= 0.0)}
+        struck = [o for o in others
+                  if o.fruit_id in touched or (o.is_bomb and self.clearance.collides(under_way, o))]
+        return under_way, struck, touched
+
+    def _note_strikes_avoided(self, problem: PlanningRound, plan: SwingPlan, aimed_at: frozenset[int]) -> None:
+        """Record in ``plan`` (``under_way_strikes``) the objects in view that the rest of the swing under way
+        is predicted to strike (its blade meeting a fruit, not just passing within the margin; a fruit passing
+        where one of its cuts aims is taken for that cut's fruit; a bomb within its margin, since touching
+        one ends the round) and that ``plan``'s own motion cuts or does not touch: such a swing is not carried
+        on in place of ``plan`` (a fruit rising into it would be bumped and knock the arm past its speed
+        limits, see ``system``)."""
+        if plan.trajectory is None:
+            return
+        under_way, struck, touched = self.struck_under_way(problem, aimed_at)
         if not struck:
             return
         own, _ = self._sweep_of(plan, plan.start_time_s)
@@ -570,7 +594,8 @@ class WavePlanner:
             motion = {"swing": "new swing", "ready": "move to a ready pose"}.get(plan.purpose, plan.purpose)
             cutting = sum(i in cut for i in avoided)
             verb = "cuts" if cutting == len(avoided) else "keeps off" if not cutting else "cuts or keeps off"
-            plan.message = (f"the swing under way would strike {problem.describe(list(avoided))}, which this "
+            strikes = "strike" if touched.issuperset(avoided) else "strike or pass too close to"
+            plan.message = (f"the swing under way would {strikes} {problem.describe(list(avoided))}, which this "
                             f"{motion} {verb} ({plan.message})")
 
     def _dodge_under_way(self, problem: PlanningRound) -> Harm | None:
@@ -947,15 +972,18 @@ class PlanningRound:
         follow-through, else a dodge to a safe pose.
 
         For the empty sequence, the least harmful ending when none is clear (the arm must do something: see
-        ``clearance.Harm``; a tie keeps the first); for a sequence of cuts, None then. A ready ending is never
-        taken with conflicts.
+        ``clearance.Harm``; a tie keeps the first), unless it would meet a fruit or come within a bomb's
+        margin: then a swerve (``SWERVES``, the first clear one), else the least harmful of all. With no
+        ending within the limits at all (a swing under way at speed), a swerve only where the motion under
+        way would strike an object (``WavePlanner.struck_under_way``), else None. For a sequence of cuts,
+        None when none is clear. A ready ending is never taken with conflicts.
         """
         ready = self.ready_tail(node)
         if ready is not None:
             return ready
         from_key = self.root_key if not node.steps else node.last.key
         ignore = set(node.cut)
-        best = None
+        best, best_sweeps = None, []
         for index in range(1 + len(DODGE_POSES) + len(LOCAL_DODGES)):
             ending = self.planner.memo.get(("ending", from_key, index), lambda i=index: self._make_ending(node, i))
             if ending is None or id(ending.segments) in self.excluded:
@@ -969,8 +997,14 @@ class PlanningRound:
             if best is None or harm < best.harm:
                 best = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
                             dodges=ending.dodges, harm=harm)
+                best_sweeps = [ending.sweep, ending.rest]
         if not node.steps:
-            return best
+            if best is None:
+                # No way to bring the arm to rest within the limits (a swing under way at speed): it is left to
+                # that swing, unless the swing would strike something.
+                _, struck, _ = self.planner.struck_under_way(self, self.planner.aimed_at_by_under_way(self))
+                return self._swerve(None) if struck else None
+            return self._swerve(best) if self._strikes(best_sweeps, best.conflicts) else best
         if best is None:
             self.note(node.last.fruit_id, "tail", "after cutting it the arm cannot come to rest within its limits")
         else:
@@ -1326,6 +1360,55 @@ class PlanningRound:
             if segments is None:
                 return None
         return self._motion("direct", self.now_s, segments, 0, self.now_s)
+
+    def _strikes(self, sweeps: list[BladeSweep], conflicts: frozenset[int]) -> bool:
+        """Whether the blade along ``sweeps`` is predicted to meet one of the fruit ``conflicts`` (ids), or to
+        come within a bomb's margin (which it must never touch), not just to pass within a fruit's margin."""
+        return any(self._by_id[i].is_bomb or any(np.any(self.planner.clearance.gaps(sweep, self._by_id[i]) <= 0.0)
+                                                 for sweep in sweeps if len(sweep.times))
+                   for i in conflicts)
+
+    def _swerve(self, best: Tail | None) -> Tail | None:
+        """The first of ``SWERVES`` from the arm's state that keeps the blade clear of every object in view,
+        else the least harmful of them and ``best`` (the least harmful ending of ``tail``)."""
+        for index in range(len(SWERVES)):
+            ending = self.planner.memo.get(("swerve", self.root_key, index), lambda i=index: self._make_swerve(i))
+            if ending is None or id(ending.segments) in self.excluded:
+                continue
+            conflicts = (self._conflicts_of(("swerve", self.root_key, index), ending.sweep, set())
+                         | self._conflicts_of(("swerve-rest", self.root_key, index), ending.rest, set(), resting=True))
+            tail = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts, dodges=True)
+            if not conflicts:
+                return tail
+            harm = self.planner.clearance.harm([ending.sweep, ending.rest], self.objects, conflicts)
+            if best is None or harm < best.harm:
+                best = replace(tail, harm=harm)
+        return best
+
+    def _make_swerve(self, index: int) -> _Ending | None:
+        """Swerve ``index`` (``SWERVES``) from the arm's state at the plan's start; None when the target is the
+        start itself (a joint at its limit) or no move within the limits reaches it."""
+        limits = self.planner.limits
+        joints, offsets = SWERVES[index]
+        pose = self.start.q.copy()
+        for joint, offset in zip(joints, offsets, strict=True):
+            pose[joint] = np.clip(pose[joint] + offset, limits.q_lower[joint], limits.q_upper[joint])
+        if np.allclose(pose, self.start.q, atol=1e-3):
+            return None
+        # From a swing under way, near the planning limits, as a bent swing may (``_retarget``): within the
+        # speed cap, at twice the planning accelerations.
+        v_max = self.planner.ninja.v_max
+        start_cap = RETARGET_START_SPEED_CAP * v_max
+        start = ArmState(self.start.q, np.clip(self.start.v, -start_cap, start_cap), self.start.a)
+        swerving = replace(limits, v_limit=np.minimum(np.maximum(limits.v_limit, np.maximum(
+            RETARGET_SPEED_SHARE * v_max, 1.1 * np.abs(start.v))), RETARGET_SPEED_CAP * v_max),
+            a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
+        move = shortest_segment(start, pose, np.zeros_like(pose), swerving, end_acceleration=np.zeros_like(pose))
+        if move is None:
+            return None
+        ninja = self.planner.ninja
+        return _Ending(self.now_s, (move,), BladeSweep.along(ninja, self.now_s, [move]),
+                       BladeSweep.resting(ninja, pose, self.now_s + move.duration), True)
 
     def _stop(self, node: Node) -> Segment | None:
         """How the arm comes to rest after ``node``: the follow-through of its last cut (a uniform
