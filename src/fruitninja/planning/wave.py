@@ -1240,6 +1240,21 @@ class PlanningRound:
         return self._motion("ready", node.time_s, (*lead, *move, hold, swing), len(lead) + len(move),
                             candidate.time_s - swing.duration)
 
+    def _bent_limits(self) -> tuple[np.ndarray, MotionLimits, MotionLimits]:
+        """The arm's start speed (rad/s) within RETARGET_START_SPEED_CAP of the speed limits, and the limits of a
+        swing under way bent onto another course. A swing under way already runs close to the planning limits,
+        and bending it adds a little: it may use RETARGET_SPEED_SHARE of the speed limits and
+        RETARGET_ACCELERATION_SCALE times the accelerations; its first piece, which takes the tracking error
+        up, may also keep a little more than the speed the arm starts with, within RETARGET_SPEED_CAP."""
+        v_max = self.planner.ninja.v_max
+        start_v = np.clip(self.start.v, -RETARGET_START_SPEED_CAP * v_max, RETARGET_START_SPEED_CAP * v_max)
+        limits = self.planner.limits
+        bent = replace(limits, v_limit=np.maximum(limits.v_limit, RETARGET_SPEED_SHARE * v_max),
+                       a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
+        first_piece = replace(bent, v_limit=np.minimum(np.maximum(bent.v_limit, 1.1 * np.abs(start_v)),
+                                                       RETARGET_SPEED_CAP * v_max))
+        return start_v, bent, first_piece
+
     def _carry(self, candidate: Candidate) -> _Motion | None:
         """The move under way to a ready pose (the previous plan's, ``PlanRequest.ready_cut``) carried on to its
         end, a hold there, and the swing from it into ``candidate``, the cut that pose was made for: a re-plan
@@ -1263,9 +1278,8 @@ class PlanningRound:
         if hold_s < -1e-9:
             return None
         # The arm's tracking error now is taken up within RETARGET_RECOVERY_S, as a bent swing takes it up.
-        v_max = self.planner.ninja.v_max
         first = old_state(self.now_s)
-        start_v = np.clip(self.start.v, -RETARGET_START_SPEED_CAP * v_max, RETARGET_START_SPEED_CAP * v_max)
+        start_v, bent, first_piece = self._bent_limits()
         zero = np.zeros_like(first.q)
         recovery_s = min(RETARGET_RECOVERY_S, remaining)
         recovery = Segment.between(ArmState(self.start.q - first.q, start_v - first.v, zero),
@@ -1282,11 +1296,6 @@ class PlanningRound:
         states[-1] = ArmState.at_rest(end.q)
         carried = tuple(Segment.between(a, b, local[i + 1] - local[i])
                         for i, (a, b) in enumerate(zip(states[:-1], states[1:], strict=True)))
-        limits = self.planner.limits
-        bent = replace(limits, v_limit=np.maximum(limits.v_limit, RETARGET_SPEED_SHARE * v_max),
-                       a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
-        first_piece = replace(bent, v_limit=np.minimum(np.maximum(bent.v_limit, 1.1 * np.abs(start_v)),
-                                                       RETARGET_SPEED_CAP * v_max))
         if not first_piece.segment_ok(carried[0]) or not all(bent.segment_ok(s) for s in carried[1:]):
             return None
         segments = (*carried, Segment.hold(end.q, max(hold_s, 0.0)), *approach)
@@ -1314,10 +1323,8 @@ class PlanningRound:
         # The arm's predicted state (its tracking error carried forward) can run past the speeds the
         # controller's guard lets it have, and accelerates hard to take the error up: the bent swing starts
         # from its position, its speed within the cap, and the old swing's acceleration.
-        v_max = self.planner.ninja.v_max
-        cap = RETARGET_SPEED_CAP * v_max
-        start_cap = RETARGET_START_SPEED_CAP * v_max
-        start = ArmState(self.start.q, np.clip(self.start.v, -start_cap, start_cap), first.a)
+        start_v, bent, first_piece = self._bent_limits()
+        start = ArmState(self.start.q, start_v, first.a)
         # The arm's tracking error now is taken up in two parts: its speed error dies out within
         # RETARGET_RECOVERY_S (moving it on by half that error times the time, as a uniform slow-down would),
         # and the position error left then is spread, with the change of cut state, over the way to the cut.
@@ -1344,14 +1351,7 @@ class PlanningRound:
         states[-1] = ArmState(candidate.cut.q, candidate.cut.qdot, states[-1].a)
         segments = tuple(Segment.between(a, b, times[i + 1] - times[i])
                          for i, (a, b) in enumerate(zip(states[:-1], states[1:], strict=True)))
-        # A swing under way already runs close to the planning limits, and bending it adds a little: it may use
-        # RETARGET_SPEED_SHARE of the speed limits and RETARGET_ACCELERATION_SCALE times the accelerations
-        # (the torques are checked after the search, as for every swing); the first piece, which takes the
-        # tracking error up, may also keep a little more than the speed the arm starts with, within the cap.
-        limits = self.planner.limits
-        bent = replace(limits, v_limit=np.maximum(limits.v_limit, RETARGET_SPEED_SHARE * v_max),
-                       a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
-        first_piece = replace(bent, v_limit=np.minimum(np.maximum(bent.v_limit, 1.1 * np.abs(start.v)), cap))
+        # The torques are checked after the search, as for every swing.
         worst = max([first_piece.excess(segments[0]), *(bent.excess(s) for s in segments[1:])])
         if worst > 1.0 + 1e-9:
             # The quintic correction overshoots a limit somewhere: when by a little, bend its knots just enough
@@ -1395,14 +1395,9 @@ class PlanningRound:
             pose[joint] = np.clip(pose[joint] + offset, limits.q_lower[joint], limits.q_upper[joint])
         if np.allclose(pose, self.start.q, atol=1e-3):
             return None
-        # From a swing under way, near the planning limits, as a bent swing may (``_retarget``): within the
-        # speed cap, at twice the planning accelerations.
-        v_max = self.planner.ninja.v_max
-        start_cap = RETARGET_START_SPEED_CAP * v_max
-        start = ArmState(self.start.q, np.clip(self.start.v, -start_cap, start_cap), self.start.a)
-        swerving = replace(limits, v_limit=np.minimum(np.maximum(limits.v_limit, np.maximum(
-            RETARGET_SPEED_SHARE * v_max, 1.1 * np.abs(start.v))), RETARGET_SPEED_CAP * v_max),
-            a_limit=RETARGET_ACCELERATION_SCALE * limits.a_limit)
+        # From a swing under way, near the planning limits, as the first piece of a bent swing may.
+        start_v, _, swerving = self._bent_limits()
+        start = ArmState(self.start.q, start_v, self.start.a)
         move = shortest_segment(start, pose, np.zeros_like(pose), swerving, end_acceleration=np.zeros_like(pose))
         if move is None:
             return None
