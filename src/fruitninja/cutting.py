@@ -56,6 +56,7 @@ from fruitninja.world import (
     retire_piece,
     set_mass_properties,
     shape_piece,
+    unpark_body,
 )
 
 BUMP_DEBOUNCE_S = 0.05
@@ -667,6 +668,7 @@ class CutMonitor:
             visuals = shape_piece(self.dojo, root_context, slot, shape,
                                   f"fruit{target.fruit.fruit_id}_piece{piece_id}", spec.rgba, spec.flesh_rgba)
             set_mass_properties(plant, context, body, tumbling_mass(shape.mass))
+            unpark_body(context, body)
             plant.SetFreeBodyPose(context, body, RigidTransform(X_WB.rotation(), X_WB.translation() + offset))
             plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(w_piece, v_piece))
             shown += list(visuals)

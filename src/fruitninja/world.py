@@ -244,6 +244,7 @@ def show_halves(dojo: Dojo, root_context: Context, fruit: ObjectBody, p_WF: np.n
     visuals = []
     for sign, slot, (shape, _) in zip((-1.0, 1.0), slots, halves, strict=True):
         visuals += shape_piece(dojo, root_context, slot, shape, f"shown{slot}", fruit.spec.rgba, fruit.spec.flesh_rgba)
+        unpark_body(plant_context, dojo.piece_slots[slot])
         plant.SetFreeBodyPose(plant_context, dojo.piece_slots[slot],
                               RigidTransform(R_WF, np.asarray(p_WF) + sign * 0.5 * apart_m * axis))
     park_object(plant, plant_context, fruit)
@@ -269,9 +270,19 @@ def set_mass_properties(plant: MultibodyPlant, plant_context: Context, body: Rig
 
 
 def park_body(plant: MultibodyPlant, context: Context, body: RigidBody, spot: int) -> None:
-    """Put ``body`` at rest at its parking ``spot`` far below the dojo (each spot 1 m apart)."""
+    """Put ``body`` at rest at its parking ``spot`` far below the dojo (each spot 1 m apart), locked there.
+
+    A locked body keeps its place, and the plant's contact solver leaves its six velocities out of each step
+    (most of an arcade dojo's bodies wait parked: its 32 piece bodies cost a sixth of the env's step
+    unlocked). ``unpark_body`` frees it before it is placed anywhere else."""
     plant.SetFreeBodyPose(context, body, RigidTransform(PARKED_W + np.array([0.0, 1.0 * spot, 0.0])))
     plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.zeros(3)))
+    body.Lock(context)
+
+
+def unpark_body(context: Context, body: RigidBody) -> None:
+    """Free ``body`` (locked by ``park_body``) to move again; call it before setting its pose or velocity."""
+    body.Unlock(context)
 
 
 # --- the arm's controller ------------------------------------------------------------------------------
@@ -536,6 +547,7 @@ def set_fruit_state(plant: MultibodyPlant, context: Context, fruit: ObjectBody, 
                     v_WF: np.ndarray, R_WF: RotationMatrix | None = None) -> None:
     """Place a whole object with its centre at ``p_WF`` (m) moving at ``v_WF`` (m/s), not spinning."""
     X_WF = RigidTransform(R_WF if R_WF is not None else RotationMatrix(), p_WF)
+    unpark_body(context, fruit.body)
     plant.SetFreeBodyPose(context, fruit.body, X_WF)
     plant.SetFreeBodySpatialVelocity(context, fruit.body, SpatialVelocity(np.zeros(3), np.asarray(v_WF, float)))
 
