@@ -912,3 +912,63 @@ def test_a_swing_passing_within_a_bombs_margin_is_a_strike_and_a_fruits_not(ninj
     fruit = dataclasses.replace(bomb, is_bomb=False)
     calm = plan_swing(_mid_swing(ninja, request, swing, now, fruit))
     assert calm.under_way_strikes == (), calm.message
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_fruit_cut_before_a_replan_can_take_over_is_no_object_to_keep_off(ninja, solver):
+    """A re-plan asked just before the swing under way cuts its fruit, taking over just after: whatever the
+    re-plan does, the swing cuts that fruit first, so the fruit is no object for the re-plan to keep the blade
+    off. Every way on from a blade that has just met it would meet it: taken for an object, the fruit would
+    turn the swing's follow-through into a dodge (and a combo's next cuts would be given up)."""
+    plan_swing, request, swing, _, _ = _swing_under_way(ninja, solver)
+    cut_s = swing.cuts[0].time_s
+    takeover_s = cut_s + 0.01
+    q, v, a = evaluate_swing(swing, ninja.home_q, takeover_s)
+    again = plan_swing(dataclasses.replace(
+        request, start_q=q, start_v=v, start_a=a, earliest_start_s=takeover_s, plan_time_s=cut_s - 0.02,
+        previous=swing, swing_id=0, rest_q=evaluate_swing(swing, ninja.home_q, swing.end_time_s)[0],
+        predictions=(request.prediction,)))
+    assert again.trajectory is None and again.purpose == "", again.summary()
+    assert not again.success and not again.cuts
+    assert "which the swing under way cuts before a new plan could take over" in again.message, again.message
+
+
+@pytest.mark.parametrize("solver", ["ik", "kto"])
+def test_a_swing_about_to_cut_is_carried_on_where_every_ending_meets_another_fruit(ninja, solver):
+    """Re-asked 50 ms before its cut (too soon for a new swing to it), with another fruit rising through
+    where the blade is now: every way to stop or dodge from here would meet that fruit, while the swing under
+    way moves on and keeps clear of it. The re-plan lets the swing carry on to its cut; it dodges only where
+    the swing under way would come too close to the other fruit too."""
+    from fruitninja.planning.clearance import BladeSweep, Clearance
+
+    plan_swing, request, swing, _, _ = _swing_under_way(ninja, solver)
+    takeover_s = swing.cuts[0].time_s - 0.05
+    q, v, a = evaluate_swing(swing, ninja.home_q, takeover_s)
+    blade_W = ninja.katana_pose(q).multiply(np.asarray(ninja.blade.centre_K, dtype=float))
+    local = np.linspace(takeover_s - swing.start_time_s, swing.end_time_s - swing.start_time_s, 400)
+    rotations, origins = ninja.katana_poses(swing.trajectory.vector_values(local).T)
+    under_way = BladeSweep(swing.start_time_s + local, rotations, origins)
+
+    def rising(after_s: float) -> FruitPrediction:
+        """A fruit rising at 3 m/s through where the blade is now, ``after_s`` (s) from now."""
+        return FruitPrediction(fruit_id=9, reference_time_s=takeover_s + after_s, position_W=blade_W,
+                               velocity_W=np.array([0.0, 0.0, 3.0]), radius_m=0.05)
+
+    def replan(other: FruitPrediction):
+        return plan_swing(dataclasses.replace(
+            request, start_q=q, start_v=v, start_a=a, earliest_start_s=takeover_s, plan_time_s=takeover_s - 0.05,
+            previous=swing, swing_id=0, rest_q=evaluate_swing(swing, ninja.home_q, swing.end_time_s)[0],
+            predictions=(request.prediction, other)))
+
+    clearance = Clearance(ninja)
+    clear_of = [f for f in map(rising, (0.25, 0.3, 0.35, 0.4)) if not clearance.collides(under_way, f)]
+    assert clear_of, "a fruit rising through the blade's place late enough keeps clear of the swing under way"
+    again = replan(clear_of[0])
+    assert again.trajectory is None and again.purpose == "" and not again.success, again.summary()
+    assert "the swing under way carries on to its cuts" in again.message, again.message
+    assert "fruit 0: too little time left to swing to it" in again.message, again.message
+
+    near = [f for f in map(rising, (0.1, 0.15)) if clearance.collides(under_way, f)]
+    assert near, "a fruit rising through the blade's place soon comes within its margin of the swing under way"
+    dodge = replan(near[-1])
+    assert dodge.purpose in ("dodge", "stop") and dodge.trajectory is not None, dodge.summary()

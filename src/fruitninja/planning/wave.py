@@ -278,10 +278,13 @@ class WavePlanner:
         started = time.perf_counter()
         problem = PlanningRound(self, request)
         if not problem.fruits and not problem.bombs and self._rests_clear(problem):
-            # Only the pieces of fruit just sliced are in view, and the arm comes to rest clear of them.
+            # Only the pieces of fruit just sliced (or about to be) are in view, and the arm comes to rest clear
+            # of them.
+            message = ("nothing to cut, and the blade rests clear of the falling pieces" if not problem.cut_before_start
+                       else f"nothing to cut but {problem.describe(sorted(problem.cut_before_start))}, which the swing "
+                            "under way cuts before a new plan could take over; the blade rests clear of the rest")
             plan = SwingPlan(solver=self.name, fruit_id=request.prediction.fruit_id, success=False, solve_time_s=0.0,
-                             plan_time_s=request.plan_time_s, purpose="",
-                             message="nothing to cut, and the blade rests clear of the falling pieces")
+                             plan_time_s=request.plan_time_s, purpose="", message=message)
             plan.solve_time_s = time.perf_counter() - started
             return plan
         aimed_at = self.aimed_at_by_under_way(problem)
@@ -300,6 +303,8 @@ class WavePlanner:
             under_way = self._dodge_under_way(problem)
             if under_way is not None and (under_way.clear or not self._ending_harm(problem) < under_way):
                 plan = self._keep_dodging(problem, plan)
+            elif plan.purpose == "dodge" and aimed_at and self._under_way_keeps_clear(problem, aimed_at):
+                plan = self._keep_swinging(problem, plan)
         if aimed_at:
             self._note_strikes_avoided(problem, plan, aimed_at)
         plan.solve_time_s = time.perf_counter() - started
@@ -563,15 +568,27 @@ class WavePlanner:
         if previous is None or previous.trajectory is None or previous.end_time_s <= problem.now_s:
             return None, [], set()
         under_way, _ = self._sweep_of(previous, problem.now_s)
-        upcoming = [c for c in previous.cuts if c.time_s > problem.now_s]
-        # A fruit tracked twice (or again under a new id) is met where the swing aims: that is its cut.
-        others = [o for o in problem.objects
-                  if o.fruit_id not in aimed_at and not o.fallen_pieces
-                  and (o.is_bomb or not any(c.aims_at(o) for c in upcoming))]
+        others = self._not_aimed_at(problem, aimed_at)
         touched = {o.fruit_id for o in others if np.any(self.clearance.gaps(under_way, o) <= 0.0)}
         struck = [o for o in others
                   if o.fruit_id in touched or (o.is_bomb and self.clearance.collides(under_way, o))]
         return under_way, struck, touched
+
+    @staticmethod
+    def _not_aimed_at(problem: PlanningRound, aimed_at: frozenset[int]) -> list[FruitPrediction]:
+        """The objects in view that the swing under way is not to cut (``aimed_at``: the ids it is), falling
+        pieces left out. A fruit tracked twice (or again under a new id) is met where the swing aims: that is
+        its cut, so a prediction one of its cuts aims at is left out too."""
+        upcoming = [c for c in problem.request.previous.cuts if c.time_s > problem.now_s]
+        return [o for o in problem.objects
+                if o.fruit_id not in aimed_at and not o.fallen_pieces
+                and (o.is_bomb or not any(c.aims_at(o) for c in upcoming))]
+
+    def _under_way_keeps_clear(self, problem: PlanningRound, aimed_at: frozenset[int]) -> bool:
+        """Whether the rest of the swing under way, still to cut the fruit ``aimed_at`` (ids), keeps the blade
+        outside the margin of every other object in view."""
+        under_way, _ = self._sweep_of(problem.request.previous, problem.now_s)
+        return not any(self.clearance.collides(under_way, o) for o in self._not_aimed_at(problem, aimed_at))
 
     def _note_strikes_avoided(self, problem: PlanningRound, plan: SwingPlan, aimed_at: frozenset[int]) -> None:
         """Record in ``plan`` (``under_way_strikes``) the objects in view that the rest of the swing under way
@@ -625,6 +642,15 @@ class WavePlanner:
         get out of the way, and a fruit rising into it would knock the wrist past its speed limit."""
         return self._carry_on(problem, dodge, f"the dodge under way carries on ({dodge.message})")
 
+    def _keep_swinging(self, problem: PlanningRound, dodge: SwingPlan) -> SwingPlan:
+        """Instead of ``dodge`` (nothing found to cut), the swing under way carries on to its cuts: it keeps
+        clear of everything in view but the fruit it is to cut. A fruit whose cut is too near for a new swing
+        to reach is in the way of every new ending (the blade is on its way to it); dodging it would give up a
+        cut about to be made, and a combo's cuts after it. (The planner system carries the swing on while its
+        next cut still aims at its fruit.)"""
+        return self._carry_on(problem, dodge, f"the swing under way carries on to its cuts, clear of everything "
+                                              f"else in view ({dodge.message})")
+
     def _carry_on(self, problem: PlanningRound, replaced: SwingPlan, message: str) -> SwingPlan:
         """A plan with no motion of its own, in place of ``replaced`` (its reasons kept): the motion under way
         runs on."""
@@ -657,7 +683,13 @@ class PlanningRound:
     def __init__(self, planner: WavePlanner, request: PlanRequest):
         self.planner = planner
         self.request = request
-        self.objects = [o for o in request.objects]
+        previous = request.previous
+        # A fruit the swing under way cuts before this plan can take over is cut whatever this plan does: it is
+        # no object to keep the blade off (every way on from a blade that has just cut it would meet it).
+        self.cut_before_start = frozenset(
+            c.fruit_id for c in (previous.cuts if previous is not None and previous.success else ())
+            if request.plan_time_s < c.time_s <= request.earliest_start_s)
+        self.objects = [o for o in request.objects if o.fruit_id not in self.cut_before_start]
         self.fruits = [o for o in self.objects if not o.is_bomb and not o.fallen_pieces]
         self.bombs = {o.fruit_id for o in self.objects if o.is_bomb}
         q = np.asarray(request.start_q, dtype=float)
@@ -668,7 +700,6 @@ class PlanningRound:
             self.start = ArmState.at_rest(q)
         # The arm may rest at the start only for a moment of a motion under way (a stop on the way to a dodge
         # pose): a swing planned from there must hold it there, not leave it to that motion until it starts.
-        previous = request.previous
         self.moves_on = (previous is not None and previous.trajectory is not None
                          and previous.start_time_s <= request.earliest_start_s < previous.end_time_s - 1e-9)
         self.now_s = float(request.earliest_start_s)
