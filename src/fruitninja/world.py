@@ -2,7 +2,7 @@
 
 World frame W: z up, the arm's base at the origin. Each launched object (a fruit or a bomb) is one free
 body, a solid sphere (``fruit{i}``, its frame at the centre). The pieces of cut fruit are free bodies too,
-allocated before the plant is finalised (``piece{k}``, parked far below until a cut gives one a shape):
+allocated before the plant is finalised (``piece{k}``, parked far below, locked, until a cut gives one a shape):
 at a cut the piece body's collision geometry (registered with the plant, so that its contacts are the
 plant's) takes the piece's shape, its visuals are registered on it in the running simulation's scene graph
 context, and its mass properties are set in the plant's context (``shape_piece``, ``set_mass_properties``).
@@ -273,8 +273,8 @@ def park_body(plant: MultibodyPlant, context: Context, body: RigidBody, spot: in
     """Put ``body`` at rest at its parking ``spot`` far below the dojo (each spot 1 m apart), locked there.
 
     A locked body keeps its place, and the plant's contact solver leaves its six velocities out of each step
-    (most of an arcade dojo's bodies wait parked: its 32 piece bodies cost a sixth of the env's step
-    unlocked). ``unpark_body`` frees it before it is placed anywhere else."""
+    (most of an arcade dojo's bodies wait parked: unlocked, its 32 piece bodies cost about a seventh of the
+    arcade env's step). ``unpark_body`` frees it before it is placed anywhere else."""
     plant.SetFreeBodyPose(context, body, RigidTransform(PARKED_W + np.array([0.0, 1.0 * spot, 0.0])))
     plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.zeros(3)))
     body.Lock(context)
