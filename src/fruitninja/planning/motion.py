@@ -37,10 +37,11 @@ SAMPLES_PER_SEGMENT = 24
 """Points per segment at which the kinematic limits are checked (plus both ends)."""
 
 TORQUE_SAMPLES_PER_SECOND = 60.0
+"""Density (per s of motion, at least 8 per segment) of the inverse-dynamics torque check."""
+
 QUICK_TORQUE_INTERVALS = 8
 """Choosing the quickest segment whose torques fit, each duration is checked at this many intervals (the
 dense check at ``TORQUE_SAMPLES_PER_SECOND`` is for the swing a plan runs)."""
-"""Density (per s of motion, at least 8 per segment) of the inverse-dynamics torque check."""
 
 DURATION_GRID_S = np.concatenate([np.arange(0.08, 0.6, 0.02), np.arange(0.6, 1.6, 0.05), np.arange(1.6, 3.01, 0.2)])
 """Durations (s) tried, shortest first, where a segment's duration is free (approach from rest, stopping)."""

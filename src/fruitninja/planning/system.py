@@ -56,6 +56,7 @@ KNOCK_VELOCITY_RADPS = 0.3
 """A measured state this far (any joint) from the reference means the arm was knocked: plan again."""
 
 KNOCK_REPLAN_INTERVAL_S = 0.1
+"""After a knock the planner is asked again at most this often (s) while the arm recovers."""
 
 PIECES_HORIZON_S = 2.0
 """The pieces of a sliced fruit are kept clear of by the resting blade for this long (s) after the slice."""
@@ -66,7 +67,6 @@ HANDOVER_PROBE_S = 1e-9
 CARRY_ON_COMMITTED_S = 0.3
 """A re-plan that would cut other fruit instead replaces the swing in progress only while the swing's next
 cut is more than this far ahead (s)."""
-"""After a knock the planner is asked again at most this often (s) while the arm recovers."""
 
 
 @dataclass(frozen=True)
