@@ -9,8 +9,9 @@ reference poses: home, the two poses that hold the katana where home does with i
 ``--references`` random poses. A cut state counts when it cuts (edge first within the cutting rule's angle
 less the planners' margin, fast enough). A chain of such cuts, one per fruit, is feasible when every joint,
 on its own, can get from one cut state to the next in the time between them, accelerating and cruising at
-the planning limits (bang-coast-bang); the first cut is reached from rest at home, starting once the fruit
-has flown ``--seen-after`` s. The ceiling of an episode is the longest feasible chain.
+the planning limits (bang-coast-bang); the first cut is reached from rest at ``--start-pose`` (home, the
+paper's pose, by default; ``edge-up`` is where our planners rest and each episode starts the arm), starting
+once the fruit has flown ``--seen-after`` s. The ceiling of an episode is the longest feasible chain.
 
 It is optimistic in what it leaves out (torque limits, joints moving together, keeping clear of other fruit
 and bombs, knowing a fruit's flight before it is seen) and pessimistic in what it samples (cut states on a
@@ -35,7 +36,7 @@ from fruitninja.bench.arcade import episode_scenario
 from fruitninja.cutting import cut_requirements
 from fruitninja.files import OutputPathError, atomic_write_text, check_writable_dir
 from fruitninja.launcher import plan_launches
-from fruitninja.models import EDGE_UP_Q
+from fruitninja.models import EDGE_UP_Q, REST_POSES
 from fruitninja.planning.intercept import CUT_TIME_GRID_S, EDGE_ANGLE_MARGIN_DEG, CutStateSolver
 from fruitninja.planning.motion import MotionLimits
 from fruitninja.resources import shared_ninja_model
@@ -105,11 +106,11 @@ def cut_options(launches, solver: CutStateSolver, requirements, references, time
     return sorted(options, key=lambda option: option.time_s)
 
 
-def longest_chain(options: list[CutOption], home_q: np.ndarray, ready_s: dict[int, float],
+def longest_chain(options: list[CutOption], start_q: np.ndarray, ready_s: dict[int, float],
                   limits: MotionLimits) -> list[CutOption]:
     """The longest chain of ``options`` (time-ordered), one per fruit, each reachable from the one before
     (``joint_move_times_s`` for every joint within the time between them) and the first from rest at
-    ``home_q`` starting at its fruit's ``ready_s`` (sim time, s).
+    ``start_q`` (rad) starting at its fruit's ``ready_s`` (sim time, s).
 
     Dynamic programming over (last cut, the fruit already cut whose options are still to come): a fruit whose
     last option has passed can no longer be cut twice, so it leaves the set, which stays small."""
@@ -125,7 +126,7 @@ def longest_chain(options: list[CutOption], home_q: np.ndarray, ready_s: dict[in
     def open_at(t: float) -> int:
         return sum(bit[f] for f, last in last_time.items() if last >= t)
 
-    from_rest = np.max(joint_move_times_s(q - home_q, 0.0, qdot, limits.v_limit, limits.a_limit), axis=1)
+    from_rest = np.max(joint_move_times_s(q - start_q, 0.0, qdot, limits.v_limit, limits.a_limit), axis=1)
     # best[k]: set of fruit already cut (those still open) -> (cuts so far, previous option, its set)
     best: list[dict[int, tuple[int, int, int]]] = [{} for _ in options]
     for k in range(len(options)):
@@ -155,14 +156,15 @@ def longest_chain(options: list[CutOption], home_q: np.ndarray, ready_s: dict[in
 
 
 def episode_ceiling(scenario, ninja, solver, requirements, references, time_step_s: float,
-                    seen_after_s: float) -> dict:
-    """The ceiling of one episode: fruit launched, the longest chain's length and its cuts."""
+                    seen_after_s: float, start_q: np.ndarray | None = None) -> dict:
+    """The ceiling of one episode: fruit launched, the longest chain's length and its cuts; the arm starts
+    at rest at ``start_q`` (rad; default home)."""
     launches = [launch for launch in plan_launches(scenario, ninja.katana_pose(ninja.home_q).translation(),
                                                    scenario.sim.time_step_s) if not launch.is_bomb]
     options = cut_options(launches, solver, requirements, references, time_step_s,
                           scenario.sim.duration_s - LATEST_CUT_MARGIN_S, seen_after_s)
     ready = {launch.fruit_id: launch.launch_time_s + seen_after_s for launch in launches}
-    chain = longest_chain(options, ninja.home_q, ready, solver.limits)
+    chain = longest_chain(options, ninja.home_q if start_q is None else np.asarray(start_q), ready, solver.limits)
     return {"seed": scenario.seed, "fruit": len(launches), "ceiling": len(chain), "cut_options": len(options),
             "chain": [{"fruit_id": o.fruit_id, "time_s": round(o.time_s, 3)} for o in chain]}
 
@@ -179,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--time-step", type=float, default=0.02, help="cut times tried (s), in [0.01, 0.2]")
     parser.add_argument("--seen-after", type=float, default=0.1,
                         help="the arm may move for a fruit this long (s) after its launch, in [0, 1]")
+    parser.add_argument("--start-pose", default="home", choices=tuple(REST_POSES),
+                        help="where the arm rests at the start: home (the paper's pose; default) or edge-up "
+                        "(where our planners rest and each episode starts the arm)")
     parser.add_argument("--out", default=None, help="folder for ceiling.json (default: print only)")
     args = parser.parse_args(argv)
     checks = [("--trials", args.trials >= 1, "at least 1"), ("--seed", args.seed >= 0, "at least 0"),
@@ -211,15 +216,16 @@ def main(argv: list[str] | None = None) -> int:
         references = [ninja.home_q, *TURNED_UP_POSES,
                       *(rng.uniform(0.7 * limits.q_lower, 0.7 * limits.q_upper) for _ in range(args.references))]
         episodes = [episode_ceiling(episode_scenario(base, args.seed + trial, base.planner.solver), ninja, solver,
-                                    requirements, references, args.time_step, args.seen_after)
+                                    requirements, references, args.time_step, args.seen_after,
+                                    REST_POSES[args.start_pose])
                     for trial in range(args.trials)]
         fruit = sum(e["fruit"] for e in episodes)
         ceiling = sum(e["ceiling"] for e in episodes)
         report["scenarios"][name] = {"fruit": fruit, "ceiling": ceiling,
                                      "share": ceiling / fruit if fruit else None, "episodes": episodes}
         share = f"{100.0 * ceiling / fruit:.0f}%" if fruit else "-"
-        print(f"{name}: seeds {args.seed}-{args.seed + args.trials - 1}: ceiling about {ceiling} of {fruit} fruit "
-              f"({share})", flush=True)
+        print(f"{name}: seeds {args.seed}-{args.seed + args.trials - 1}, from rest at {args.start_pose}: ceiling "
+              f"about {ceiling} of {fruit} fruit ({share})", flush=True)
     if args.out:
         atomic_write_text(Path(args.out) / "ceiling.json", json.dumps(report, indent=1))
         print(f"wrote {Path(args.out) / 'ceiling.json'}")

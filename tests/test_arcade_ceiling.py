@@ -69,3 +69,26 @@ def test_the_longest_chain_takes_one_cut_per_fruit_and_only_reachable_steps(ninj
     assert [o.fruit_id for o in late] == [0, 1]  # fruit 1 reached from fruit 0's cut, not from rest
     alone = ceiling.longest_chain(options[3:], home, {2: 0.0}, limits)
     assert [o.fruit_id for o in alone] == [2]
+
+
+def test_the_first_cut_is_reached_from_the_start_pose(ninja):
+    """A cut at home 0.3 s after its fruit is ready: reached from rest at home, not from rest at the edge-up
+    pose (the wrist turns the blade over first, most of a second), whose own cut there is reached instead."""
+    from fruitninja.models import EDGE_UP_Q
+
+    limits = MotionLimits.for_arm(ninja, 0.9)
+    still = np.zeros(7)
+    at_home = ceiling.CutOption(0, 0.4, ninja.home_q.copy(), still)
+    edge_up = ceiling.CutOption(1, 0.45, np.array(EDGE_UP_Q), still)
+    ready = {0: 0.1, 1: 0.1}
+    from_home = ceiling.longest_chain([at_home, edge_up], ninja.home_q, ready, limits)
+    from_edge_up = ceiling.longest_chain([at_home, edge_up], np.array(EDGE_UP_Q), ready, limits)
+    assert [o.fruit_id for o in from_home] == [0]
+    assert [o.fruit_id for o in from_edge_up] == [1]
+
+
+def test_an_unknown_start_pose_is_refused(capsys):
+    with pytest.raises(SystemExit) as refused:
+        ceiling.main(["--start-pose", "sideways"])
+    assert refused.value.code == 2
+    assert "--start-pose" in capsys.readouterr().err
