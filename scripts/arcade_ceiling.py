@@ -156,15 +156,15 @@ def longest_chain(options: list[CutOption], start_q: np.ndarray, ready_s: dict[i
 
 
 def episode_ceiling(scenario, ninja, solver, requirements, references, time_step_s: float,
-                    seen_after_s: float, start_q: np.ndarray | None = None) -> dict:
+                    seen_after_s: float, start_q: np.ndarray) -> dict:
     """The ceiling of one episode: fruit launched, the longest chain's length and its cuts; the arm starts
-    at rest at ``start_q`` (rad; default home)."""
+    at rest at ``start_q`` (rad)."""
     launches = [launch for launch in plan_launches(scenario, ninja.katana_pose(ninja.home_q).translation(),
                                                    scenario.sim.time_step_s) if not launch.is_bomb]
     options = cut_options(launches, solver, requirements, references, time_step_s,
                           scenario.sim.duration_s - LATEST_CUT_MARGIN_S, seen_after_s)
     ready = {launch.fruit_id: launch.launch_time_s + seen_after_s for launch in launches}
-    chain = longest_chain(options, ninja.home_q if start_q is None else np.asarray(start_q), ready, solver.limits)
+    chain = longest_chain(options, np.asarray(start_q, dtype=float), ready, solver.limits)
     return {"seed": scenario.seed, "fruit": len(launches), "ceiling": len(chain), "cut_options": len(options),
             "chain": [{"fruit_id": o.fruit_id, "time_s": round(o.time_s, 3)} for o in chain]}
 
