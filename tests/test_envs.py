@@ -6,7 +6,10 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
 import warnings
+from multiprocessing import Pipe
 from pathlib import Path
 
 import gymnasium as gym
@@ -25,7 +28,13 @@ from fruitninja.envs.command import REFERENCE_LIMIT_MARGIN, JointReference
 from fruitninja.envs.observations import OBJECT_FEATURES, prediction_from_record, prediction_record
 from fruitninja.envs.policies import PlannerPolicy, make_policy
 from fruitninja.envs.rewards import edge_to_path_distance, step_reward
-from fruitninja.envs.vector import available_cpus, make_async_vector_env, pinned_cpus
+from fruitninja.envs.vector import (
+    PollingConnection,
+    PollingWorker,
+    available_cpus,
+    make_async_vector_env,
+    pinned_cpus,
+)
 from fruitninja.episode import run
 from fruitninja.planning.registry import rest_q
 from fruitninja.planning.types import FruitPrediction
@@ -276,6 +285,72 @@ def test_each_vector_sub_env_process_keeps_to_its_own_cpu():
         unpinned.close()
 
 
+class CountingEnv(gym.Env):
+    """A trivial env whose observation is the sum of the actions it was given since its reset."""
+
+    observation_space = gym.spaces.Box(-100.0, 100.0, (1,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.total = np.zeros(1, np.float32)
+        return self.total.copy(), {}
+
+    def step(self, action):
+        self.total += np.asarray(action, np.float32)
+        return self.total.copy(), float(self.total[0]), False, False, {"total": float(self.total[0])}
+
+
+@pytest.mark.parametrize("spin_wait_s, send_after_s", [(0.5, 0.01), (0.001, 0.05)])
+def test_a_polling_connection_receives_what_is_sent_during_its_spin_or_after_it(spin_wait_s, send_after_s):
+    receiver, sender = Pipe(duplex=False)
+    polling = PollingConnection(receiver, spin_wait_s)
+    timer = threading.Timer(send_after_s, sender.send, args=(("step", 7),))
+    started = time.perf_counter()
+    timer.start()
+    try:
+        assert polling.recv() == ("step", 7)
+    finally:
+        timer.join()
+    assert time.perf_counter() - started >= send_after_s
+    assert polling.poll(0.0) is False  # the Connection's own methods pass through
+    polling.close()
+    assert receiver.closed
+
+
+def test_a_vector_of_polling_sub_envs_steps_as_gymnasiums_own_does():
+    polling = make_async_vector_env(CountingEnv, 2, spin_wait_s=0.005)
+    blocking = make_async_vector_env(CountingEnv, 2, spin_wait_s=0.0)
+    try:
+        actions = np.array([[[0.5], [-0.25]], [[0.25], [1.0]], [[-1.0], [0.5]]], np.float32)
+        results = []
+        for vector in (polling, blocking):
+            vector.reset(seed=3)
+            results.append([vector.step(action) for action in actions])
+        for (obs_p, reward_p, _, _, info_p), (obs_b, reward_b, _, _, info_b) in zip(*results, strict=True):
+            np.testing.assert_array_equal(obs_p, obs_b)
+            np.testing.assert_array_equal(reward_p, reward_b)
+            np.testing.assert_array_equal(info_p["total"], info_b["total"])
+        np.testing.assert_allclose(results[0][-1][0][:, 0], [-0.25, 1.25])
+    finally:
+        polling.close()
+        blocking.close()
+    with pytest.raises(ValueError, match="spin_wait_s"):
+        make_async_vector_env(CountingEnv, 2, spin_wait_s=-0.001)
+
+
+def test_the_vector_env_hands_its_processes_the_polling_worker_unless_told_otherwise(monkeypatch):
+    made = []
+    monkeypatch.setattr("fruitninja.envs.vector.AsyncVectorEnv", lambda env_fns, **kwargs: made.append(kwargs))
+    make_async_vector_env(CountingEnv, 2, spin_wait_s=0.003)
+    make_async_vector_env(CountingEnv, 2, spin_wait_s=0.0)
+    own_worker = object()
+    make_async_vector_env(CountingEnv, 2, worker=own_worker)
+    assert isinstance(made[0]["worker"], PollingWorker) and made[0]["worker"].spin_wait_s == 0.003
+    assert "worker" not in made[1]
+    assert made[2]["worker"] is own_worker
+
+
 def test_bench_env_reports_slice_rate_and_speed(tmp_path):
     result = CliRunner().invoke(main, ["bench", "env", "--policy", "random", "--episodes", "2", "--oracle",
                                        "--out", str(tmp_path)])
@@ -288,16 +363,18 @@ def test_bench_env_reports_slice_rate_and_speed(tmp_path):
 
 def test_bench_env_runs_a_vector_of_processes_pinned_to_cpus(tmp_path):
     result = CliRunner().invoke(main, ["bench", "env", "--policy", "zero", "--episodes", "2", "--oracle",
-                                       "--processes", "2", "--out", str(tmp_path)])
+                                       "--processes", "2", "--spin-wait-ms", "2", "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     (run_record,) = json.loads((tmp_path / "env_bench.json").read_text())["runs"]
     assert run_record["processes"] == 2 and run_record["episodes"] == 2 and run_record["env_steps"] > 0
     assert run_record["pinned_cpus"] == pinned_cpus(2)
+    assert run_record["spin_wait_s"] == pytest.approx(0.002)
 
 
 @pytest.mark.parametrize("arguments, field", [
     (["--episodes", "0"], "--episodes"),
     (["--processes", "1,x"], "--processes"),
+    (["--processes", "2", "--spin-wait-ms", "-1"], "--spin-wait-ms"),
     (["--env", "CartPole-v1"], "--env"),
     (["--set", "{fruit: {count: 0}}"], "fruit.count"),
 ])

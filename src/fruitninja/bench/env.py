@@ -3,7 +3,8 @@
 Episode k of a single-process run is ``env.reset(seed=S + k)``: the fruit of ``fruitninja play --seed S+k``.
 With ``--processes P`` (P > 1) the episodes run in a ``gymnasium.vector.AsyncVectorEnv`` of P processes
 (sub-env i first reset with seed S + i, then autoreset from its own generator; each sub-env's process kept to
-one CPU unless ``--no-pin-cpus``, see ``fruitninja.envs.vector``). The rate is env steps
+one CPU unless ``--no-pin-cpus``, and polling its pipe for ``--spin-wait-ms`` before it blocks, see
+``fruitninja.envs.vector``). The rate is env steps
 (transitions, over all sub-envs) per second of wall time spent in ``reset``/``step``, and as a multiple of real
 time (rate × control period); single-process runs also give steps per second of the process's CPU time (what
 a machine shared with other work would give alone). The policy's own time is reported apart. Gymnasium is
@@ -87,20 +88,23 @@ def run_single(make_env, policy_name: str, episodes: int, seed: int) -> dict:
             "env_cpu_time_s": env_cpu_time, "env_steps_per_cpu_s": steps / env_cpu_time if env_cpu_time > 0 else None}
 
 
-def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: int, pin_cpus: bool = True) -> dict:
+def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: int, pin_cpus: bool = True,
+               spin_wait_s: float | None = None) -> dict:
     """``episodes`` episodes over an ``AsyncVectorEnv`` of ``processes`` sub-envs (each kept to one CPU when
-    ``pin_cpus``, see ``fruitninja.envs.vector``); totals and timings."""
+    ``pin_cpus``, each polling its pipe for ``spin_wait_s`` (s, default ``SPIN_WAIT_S``) before it blocks, see
+    ``fruitninja.envs.vector``); totals and timings."""
     import numpy as np
 
     from fruitninja.envs.policies import make_policy
-    from fruitninja.envs.vector import make_async_vector_env, pinned_cpus
+    from fruitninja.envs.vector import SPIN_WAIT_S, make_async_vector_env, pinned_cpus
 
+    spin_wait_s = SPIN_WAIT_S if spin_wait_s is None else spin_wait_s
     probe = make_env()
     policies = [make_policy(policy_name, probe, seed + i) for i in range(processes)]
     period = probe.unwrapped.control_period_s
     probe.close()
     # Each batch of observations is read before the next step: no copy of it is needed.
-    vector = make_async_vector_env(make_env, processes, pin_cpus=pin_cpus, copy=False)
+    vector = make_async_vector_env(make_env, processes, pin_cpus=pin_cpus, spin_wait_s=spin_wait_s, copy=False)
     outcomes, returns, steps = [], [], 0
     env_time = policy_time = 0.0
     started = time.perf_counter()
@@ -132,7 +136,7 @@ def run_vector(make_env, policy_name: str, episodes: int, seed: int, processes: 
     vector.close()
     return {**_episode_totals(outcomes, returns), **_rates(steps, env_time, policy_time, period),
             "processes": processes, "env_cpu_time_s": None, "env_steps_per_cpu_s": None,
-            "pinned_cpus": pinned_cpus(processes) if pin_cpus else [None] * processes}
+            "pinned_cpus": pinned_cpus(processes) if pin_cpus else [None] * processes, "spin_wait_s": spin_wait_s}
 
 
 def _sub_info(infos: dict, index: int) -> dict:
@@ -244,13 +248,17 @@ def _parse_processes(text: str) -> list[int]:
                    "P processes (e.g. 1,2 measures the ratio side by side).")
 @click.option("--pin-cpus/--no-pin-cpus", default=True, show_default=True,
               help="Keep each AsyncVectorEnv process to one CPU (round robin over this process's CPUs).")
+@click.option("--spin-wait-ms", "spin_wait_text", default=None,
+              help="How long (ms) each AsyncVectorEnv process polls its pipe for its next action, yielding its CPU "
+                   "between polls, before it blocks; 0 blocks at once, as Gymnasium's own worker does. Default: "
+                   "fruitninja.envs.vector.SPIN_WAIT_S.")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False), help=SCENARIO_HELP)
 @click.option("--set", "overrides", multiple=True, metavar="YAML", help=SET_HELP)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Also write OUT/env_bench.json.")
 @click.option("--check", is_flag=True,
               help="Instead: run Gymnasium's check_env on every registered id and observation mode.")
 def command(policy, episodes_text, env_id, seed_text, oracle, observations, processes_text, pin_cpus,
-            scenario_file, overrides, out_dir, check) -> None:
+            spin_wait_text, scenario_file, overrides, out_dir, check) -> None:
     """A baseline policy through the Gymnasium env: slice rate, bumps, bombs, limits, env steps per second.
 
     Prints one row per process count; with --out also writes OUT/env_bench.json. With --check, runs
@@ -283,6 +291,14 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
     processes = _parse_processes(processes_text)
     if not processes:
         fail(f"--processes must be distinct integers in [1, 64], comma-separated, got {processes_text!r}")
+    spin_wait_ms = None
+    if spin_wait_text is not None:
+        try:
+            spin_wait_ms = float(spin_wait_text)
+        except ValueError:
+            spin_wait_ms = -1.0
+        if not 0.0 <= spin_wait_ms <= 100.0:
+            fail(f"--spin-wait-ms must be a number of milliseconds in [0, 100], got {spin_wait_text!r}")
     try:
         import gymnasium
 
@@ -311,7 +327,8 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
         if count == 1:
             runs.append(run_single(make_env, policy, episodes, seed))
         else:
-            runs.append(run_vector(make_env, policy, episodes, seed, count, pin_cpus))
+            runs.append(run_vector(make_env, policy, episodes, seed, count, pin_cpus,
+                                   None if spin_wait_ms is None else spin_wait_ms / 1000.0))
     click.echo(format_runs(runs, policy))
     if out_dir:
         out = Path(out_dir)
