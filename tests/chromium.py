@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import html
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 from pathlib import Path
 
@@ -17,26 +20,44 @@ FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-ne
 
 needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
 
-HANG_TIMEOUT_S = 60.0
+HANG_TIMEOUT_S = 45.0
 """A page renders in a few seconds here; a Chromium still running after this long has hung."""
+
+ATTEMPTS = 3
+"""Runs of Chromium a test makes before a hang fails it."""
 
 
 def run_chromium(arguments: list[str], scratch: Path, text: bool = False) -> subprocess.CompletedProcess:
     """Run headless Chromium (``FLAGS`` plus ``arguments``) with a fresh profile under ``scratch``.
 
     Headless Chromium now and then hangs on start here (about once in a few dozen runs, with the same page
-    rendering in seconds the next time): a run that outlasts ``HANG_TIMEOUT_S`` is tried once more with a
-    new profile, and a second hang fails the test.
+    rendering in seconds the next time; on 2026-12-25 this test failed once in a suite that ran two
+    minutes longer than the next, most likely two hangs in a row): a run that outlasts
+    ``HANG_TIMEOUT_S`` is stopped with all its processes (its own session) and tried again with a new
+    profile, up to ``ATTEMPTS`` runs in all.
     """
-    for attempt in (1, 2):
+    for attempt in range(1, ATTEMPTS + 1):
         profile = scratch / f"chromium-profile-{attempt}"
-        try:
-            return subprocess.run([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *arguments], check=True,
-                                  capture_output=True, text=text, timeout=HANG_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            if attempt == 2:
-                raise
+        with subprocess.Popen([CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *arguments], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=text, start_new_session=True) as process:
+            try:
+                stdout, stderr = process.communicate(timeout=HANG_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                _stop_session(process)
+                if attempt == ATTEMPTS:
+                    raise
+                continue
+        completed = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+        completed.check_returncode()
+        return completed
     raise AssertionError("unreachable")
+
+
+def _stop_session(process: subprocess.Popen) -> None:
+    """Kill ``process`` and every process of its session (Chromium's renderer and GPU helpers), then reap it."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+    process.communicate()
 
 
 _PROBE = ("<script>window.addEventListener('load', () => document.body.setAttribute('data-decoded', "
