@@ -248,7 +248,7 @@ def _parse_processes(text: str) -> list[int]:
                    "P processes (e.g. 1,2 measures the ratio side by side).")
 @click.option("--pin-cpus/--no-pin-cpus", default=True, show_default=True,
               help="Keep each AsyncVectorEnv process to one CPU (round robin over this process's CPUs).")
-@click.option("--spin-wait-ms", "spin_wait_text", default=None,
+@click.option("--spin-wait-ms", "spin_wait_text", default=None, metavar="MS",
               help="How long (ms) each AsyncVectorEnv process polls its pipe for its next action, yielding its CPU "
                    "between polls, before it blocks; 0 blocks at once, as Gymnasium's own worker does. Default: "
                    "fruitninja.envs.vector.SPIN_WAIT_S.")
