@@ -4,7 +4,8 @@ An ``AsyncVectorEnv`` steps its sub-envs in lockstep: every step waits for the s
 scheduler, the sub-env processes (and the main process that hands out actions) move between cores from one
 step to the next, and each move costs the physics its warm caches. Pinning sub-env i to CPU i (round robin
 over the CPUs this process may use) gave 5–9% more env steps per second with 2 processes on the 2-core
-machine (see the README's Gymnasium section); the main process is left free to run wherever a core is idle.
+machine while the sub-envs blocked on their pipes; with the polling below, no difference was seen (see the
+README's Gymnasium section). The main process is left free to run wherever a core is idle.
 Where the platform cannot pin (no ``os.sched_setaffinity``, as on macOS) the sub-envs run unpinned.
 
 Between two steps a sub-env waits for its next action. Blocked on its pipe, its CPU goes idle, and on this
