@@ -85,9 +85,8 @@ class PollingConnection:
         return getattr(self._connection, name)
 
 
-def _yield_cpu() -> None:
-    if hasattr(os, "sched_yield"):
-        os.sched_yield()
+_yield_cpu: Callable[[], None] = getattr(os, "sched_yield", lambda: None)
+"""Give the CPU to any other runnable process (nothing where the platform has no ``sched_yield``)."""
 
 
 class PollingWorker:
