@@ -22,6 +22,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 import fruitninja.envs
+from fruitninja.bench.env import round_ratios, rounds_summary
 from fruitninja.cli import main
 from fruitninja.envs import ENV_SCENARIOS, EnvConfig, EnvConfigError, FruitNinjaEnv
 from fruitninja.envs.command import REFERENCE_LIMIT_MARGIN, JointReference
@@ -371,8 +372,52 @@ def test_bench_env_runs_a_vector_of_processes_pinned_to_cpus(tmp_path):
     assert run_record["spin_wait_s"] == pytest.approx(0.002)
 
 
+def test_bench_env_rounds_alternate_the_order_and_set_each_vector_run_against_its_own_round(tmp_path):
+    result = CliRunner().invoke(main, ["bench", "env", "--policy", "zero", "--episodes", "1", "--oracle",
+                                       "--processes", "1,2", "--rounds", "2", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    document = json.loads((tmp_path / "env_bench.json").read_text())
+    assert document["rounds"] == 2
+    assert [(run["round"], run["processes"]) for run in document["runs"]] == [(1, 1), (1, 2), (2, 2), (2, 1)]
+    singles = {run["round"]: run["env_steps_per_s"] for run in document["runs"] if run["processes"] == 1}
+    expected = [run["env_steps_per_s"] / singles[run["round"]] for run in document["runs"] if run["processes"] == 2]
+    ratio = document["ratios_to_single_process"]["2"]
+    assert ratio["per_round"] == pytest.approx(expected)
+    assert ratio["median"] == pytest.approx(sum(expected) / 2)
+    assert document["rates"]["1"]["runs"] == 2 and document["rates"]["2"]["runs"] == 2
+    assert "median" in result.output and "over 2 rounds" in result.output
+
+
+def test_round_ratios_pair_each_vector_run_with_the_single_process_of_its_round():
+    runs = [{"round": 1, "processes": 1, "env_steps_per_s": 100.0, "real_time_factor": 2.0},
+            {"round": 1, "processes": 2, "env_steps_per_s": 150.0, "real_time_factor": 3.0},
+            {"round": 2, "processes": 2, "env_steps_per_s": 90.0, "real_time_factor": 1.8},
+            {"round": 2, "processes": 1, "env_steps_per_s": 50.0, "real_time_factor": 1.0},
+            {"round": 3, "processes": 2, "env_steps_per_s": 80.0, "real_time_factor": 1.6}]  # no single: left out
+    assert round_ratios(runs) == {2: [1.5, 1.8]}
+    summary = rounds_summary(runs)
+    assert summary["ratios_to_single_process"]["2"]["median"] == pytest.approx(1.65)
+    assert summary["rates"]["2"]["median_env_steps_per_s"] == 90.0
+    assert summary["rates"]["1"]["real_time_factor_range"] == [1.0, 2.0]
+
+
+def test_bench_env_refuses_an_output_folder_it_cannot_write_before_it_runs(tmp_path, monkeypatch):
+    def no_run(*args, **kwargs):
+        raise AssertionError("ran before the output folder was checked")
+
+    monkeypatch.setattr("fruitninja.bench.env.run_single", no_run)
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    result = CliRunner().invoke(main, ["bench", "env", "--policy", "zero", "--episodes", "1000", "--oracle",
+                                       "--out", str(blocker / "out")])
+    assert result.exit_code == 2 and "--out" in result.output and "cannot hold" in result.output
+    assert not (blocker / "out").exists()
+
+
 @pytest.mark.parametrize("arguments, field", [
     (["--episodes", "0"], "--episodes"),
+    (["--rounds", "0"], "--rounds"),
+    (["--rounds", "two"], "--rounds"),
     (["--processes", "1,x"], "--processes"),
     (["--processes", "2", "--spin-wait-ms", "-1"], "--spin-wait-ms"),
     (["--env", "CartPole-v1"], "--env"),

@@ -7,14 +7,18 @@ one CPU unless ``--no-pin-cpus``, and polling its pipe for ``--spin-wait-ms`` be
 ``fruitninja.envs.vector``). The rate is env steps
 (transitions, over all sub-envs) per second of wall time spent in ``reset``/``step``, and as a multiple of real
 time (rate × control period); single-process runs also give steps per second of the process's CPU time (what
-a machine shared with other work would give alone). The policy's own time is reported apart. Gymnasium is
-imported only when the command runs (``pip install 'fruitninja[gym]'``).
+a machine shared with other work would give alone). The policy's own time is reported apart. With
+``--rounds R`` every process count runs R times, the order reversed every other round (1,2 then 2,1, …), and
+each vector run is set against the single-process run of its own round: on a shared machine whose speed
+drifts from minute to minute, the median of those per-round ratios says more than one pair of runs. Gymnasium
+is imported only when the command runs (``pip install 'fruitninja[gym]'``).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -159,14 +163,49 @@ def _rates(steps: int, env_time: float, policy_time: float, period: float) -> di
             "policy_ms_per_step": 1000.0 * policy_time / steps if steps else None, "control_period_s": period}
 
 
+def round_ratios(runs: list[dict]) -> dict[int, list[float]]:
+    """Per process count P > 1: each round's vector rate over the single-process rate of the same round (runs
+    carry ``round``, 1 when absent); empty without single-process runs."""
+    singles = {run.get("round", 1): run["env_steps_per_s"] for run in runs if run["processes"] == 1}
+    ratios: dict[int, list[float]] = {}
+    for run in runs:
+        single = singles.get(run.get("round", 1))
+        if run["processes"] > 1 and single:
+            ratios.setdefault(run["processes"], []).append(run["env_steps_per_s"] / single)
+    return ratios
+
+
+def rounds_summary(runs: list[dict]) -> dict:
+    """Medians over the rounds: per process count its env steps per second and × real time (median, lowest,
+    highest), and per P > 1 the per-round ratios to the single process and their median."""
+    by_count: dict[int, list[dict]] = {}
+    for run in runs:
+        by_count.setdefault(run["processes"], []).append(run)
+    rates = {}
+    for count, group in sorted(by_count.items()):
+        steps = [run["env_steps_per_s"] for run in group]
+        factors = [run["real_time_factor"] for run in group]
+        rates[str(count)] = {"runs": len(group), "median_env_steps_per_s": statistics.median(steps),
+                             "env_steps_per_s_range": [min(steps), max(steps)],
+                             "median_real_time_factor": statistics.median(factors),
+                             "real_time_factor_range": [min(factors), max(factors)]}
+    ratios = {str(count): {"per_round": values, "median": statistics.median(values),
+                           "range": [min(values), max(values)]}
+              for count, values in sorted(round_ratios(runs).items())}
+    return {"rates": rates, "ratios_to_single_process": ratios}
+
+
 def format_runs(runs: list[dict], policy: str) -> str:
-    """The terminal table, then each vector run's rate against the single-process one."""
-    header = ("policy", "processes", "episodes", "sliced", "bumped", "bombs hit", "limit episodes",
-              "mean return", "env steps/s", "× real time", "steps/CPU s", "policy ms/step")
+    """The terminal table, then each vector run's rate against the single-process one (of its round, and over
+    the rounds when there are several)."""
+    several = len({run.get("round", 1) for run in runs}) > 1
+    header = (*(("round",) if several else ()), "policy", "processes", "episodes", "sliced", "bumped", "bombs hit",
+              "limit episodes", "mean return", "env steps/s", "× real time", "steps/CPU s", "policy ms/step")
     rows = [header]
     for run in runs:
         rate = "-" if run["slice_rate"] is None else f"{100 * run['slice_rate']:.1f}%"
-        rows.append((policy, str(run["processes"]), str(run["episodes"]),
+        rows.append((*((str(run.get("round", 1)),) if several else ()), policy, str(run["processes"]),
+                     str(run["episodes"]),
                      f"{run['fruit_sliced']}/{run['fruit_launched']} ({rate})", str(run["bumped"]),
                      f"{run['bombs_hit']}/{run['bombs_launched']}", str(run["limit_violation_episodes"]),
                      f"{run['mean_return']:.3f}", f"{run['env_steps_per_s']:.0f}", f"{run['real_time_factor']:.1f}×",
@@ -175,11 +214,22 @@ def format_runs(runs: list[dict], policy: str) -> str:
     widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)) for row in rows]
     lines.insert(1, "  ".join("-" * width for width in widths))
-    single = next((run for run in runs if run["processes"] == 1), None)
-    for run in runs:
-        if single is not None and run["processes"] > 1:
-            lines.append(f"AsyncVectorEnv on {run['processes']} processes: "
-                         f"{run['env_steps_per_s'] / single['env_steps_per_s']:.2f}× the single-process rate")
+    ratios = round_ratios(runs)
+    if not several:
+        for count, (ratio,) in ratios.items():
+            lines.append(f"AsyncVectorEnv on {count} processes: {ratio:.2f}× the single-process rate")
+        return "\n".join(lines)
+    summary = rounds_summary(runs)
+    for count, rates in summary["rates"].items():
+        low, high = rates["real_time_factor_range"]
+        lines.append(f"{'one process' if count == '1' else f'{count} processes'} over {rates['runs']} runs: median "
+                     f"{rates['median_env_steps_per_s']:.0f} steps/s, {rates['median_real_time_factor']:.1f}× real "
+                     f"time ({low:.1f}–{high:.1f}×)")
+    for count, ratio in summary["ratios_to_single_process"].items():
+        low, high = ratio["range"]
+        lines.append(f"AsyncVectorEnv on {count} processes: median {ratio['median']:.2f}× the single-process rate "
+                     f"of the same round over {len(ratio['per_round'])} rounds ({low:.2f}–{high:.2f}×: "
+                     f"{', '.join(f'{value:.2f}' for value in ratio['per_round'])})")
     return "\n".join(lines)
 
 
@@ -246,6 +296,9 @@ def _parse_processes(text: str) -> list[int]:
 @click.option("--processes", "processes_text", default="1", show_default=True,
               help="Comma-separated process counts, one run each: 1 is the env itself, P > 1 an AsyncVectorEnv of "
                    "P processes (e.g. 1,2 measures the ratio side by side).")
+@click.option("--rounds", "rounds_text", default="1", show_default=True,
+              help="Run every process count this many times, reversing their order every other round; each vector "
+                   "run is set against the single-process run of its round, and the medians are printed.")
 @click.option("--pin-cpus/--no-pin-cpus", default=True, show_default=True,
               help="Keep each AsyncVectorEnv process to one CPU (round robin over this process's CPUs).")
 @click.option("--spin-wait-ms", "spin_wait_text", default=None, metavar="MS",
@@ -257,11 +310,11 @@ def _parse_processes(text: str) -> list[int]:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Also write OUT/env_bench.json.")
 @click.option("--check", is_flag=True,
               help="Instead: run Gymnasium's check_env on every registered id and observation mode.")
-def command(policy, episodes_text, env_id, seed_text, oracle, observations, processes_text, pin_cpus,
+def command(policy, episodes_text, env_id, seed_text, oracle, observations, processes_text, rounds_text, pin_cpus,
             spin_wait_text, scenario_file, overrides, out_dir, check) -> None:
     """A baseline policy through the Gymnasium env: slice rate, bumps, bombs, limits, env steps per second.
 
-    Prints one row per process count; with --out also writes OUT/env_bench.json. With --check, runs
+    Prints one row per run (process count and round); with --out also writes OUT/env_bench.json. With --check, runs
     Gymnasium's environment checker on every registered id and observation mode instead (exit 1 if any fails).
     """
     from fruitninja.bench.study import fail
@@ -291,6 +344,12 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
     processes = _parse_processes(processes_text)
     if not processes:
         fail(f"--processes must be distinct integers in [1, 64], comma-separated, got {processes_text!r}")
+    try:
+        rounds = int(rounds_text)
+    except ValueError:
+        rounds = 0
+    if not 1 <= rounds <= 100:
+        fail(f"--rounds must be an integer in [1, 100], got {rounds_text!r}")
     spin_wait_ms = None
     if spin_wait_text is not None:
         try:
@@ -322,21 +381,30 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
     except (ScenarioError, EnvConfigError) as error:
         fail(str(error))
 
+    if out_dir:  # before the runs, which may take long: nothing is worth running into a folder that refuses
+        from fruitninja.files import OutputPathError, check_writable_dir
+        from fruitninja.validation import shown
+
+        try:
+            check_writable_dir(out_dir, ("env_bench.json",))
+        except OutputPathError as error:
+            fail(f"--out {shown(out_dir)} cannot hold env_bench.json: {error}")
     runs = []
-    for count in processes:
-        if count == 1:
-            runs.append(run_single(make_env, policy, episodes, seed))
-        else:
-            runs.append(run_vector(make_env, policy, episodes, seed, count, pin_cpus,
-                                   None if spin_wait_ms is None else spin_wait_ms / 1000.0))
+    for round_index in range(rounds):
+        # Reversed every other round, so that a machine speeding up or slowing down favours no process count.
+        for count in (processes if round_index % 2 == 0 else processes[::-1]):
+            if count == 1:
+                run = run_single(make_env, policy, episodes, seed)
+            else:
+                run = run_vector(make_env, policy, episodes, seed, count, pin_cpus,
+                                 None if spin_wait_ms is None else spin_wait_ms / 1000.0)
+            runs.append({**run, "round": round_index + 1})
     click.echo(format_runs(runs, policy))
     if out_dir:
         out = Path(out_dir)
-        if out.exists() and not out.is_dir():
-            fail(f"--out must be a folder, got the file {out}")
         out.mkdir(parents=True, exist_ok=True)
         document = {"env": env_id, "policy": policy, "seed": seed, "episodes": episodes, "oracle": oracle,
                     "observations": observations, "scenario": scenario_file, "overrides": list(overrides),
-                    "pin_cpus": pin_cpus, "runs": runs}
+                    "pin_cpus": pin_cpus, "rounds": rounds, "runs": runs, **rounds_summary(runs)}
         atomic_write_text(out / "env_bench.json", json.dumps(document, indent=2) + "\n")
         click.echo(f"wrote {out / 'env_bench.json'}")
