@@ -300,8 +300,25 @@ def test_harm_counts_the_bombs_touched_and_how_deep_the_blade_comes_into_a_bombs
     grazing = [_sweep_around(ninja, bomb, [0.0, 0.1], [far, near]), _sweep_around(ninja, bomb, [0.2], [far])]
     harm = clearance.harm(grazing, [bomb, fruit], frozenset({1, 2}))
     assert harm == Harm(bombs_touched=0, bombs_too_close=1, bomb_intrusion_m=round(BOMB_CLEARANCE_M - 0.02, 2),
-                        objects_too_close=2)
+                        fruits_struck=0, objects_too_close=2)
     inside = (0.0, 0.0, 0.0)
     touching = [_sweep_around(ninja, bomb, [0.0], [far]), _sweep_around(ninja, bomb, [0.1], [inside])]
     assert clearance.harm(touching, [bomb, fruit], frozenset({1})).bombs_touched == 1
-    assert clearance.harm(grazing, [bomb, fruit], frozenset({2})) == Harm(0, 0, 0.0, 1)
+    assert clearance.harm(grazing, [bomb, fruit], frozenset({2})) == Harm(0, 0, 0.0, 0, 1)
+
+
+def test_harm_counts_the_fruit_the_blade_meets_apart_from_those_it_only_passes_near(ninja, clearance):
+    """A fruit whose predicted path meets the blade (gap ≤ 0) is struck; one passing within its margin is only
+    too close. A bomb met counts among the bombs touched, not the fruit struck."""
+    half = _half_size(ninja)
+    far = (half[0] + RADIUS + 0.5, 0.0, 0.0)
+    fruit = _prediction()
+    near = (0.0, 0.0, half[2] + RADIUS + 0.02)  # a gap of 2 cm: within the fruit's margin, not touching
+    inside = (0.0, 0.0, 0.0)
+    passing = [_sweep_around(ninja, fruit, [0.0, 0.1], [far, near])]
+    meeting = [_sweep_around(ninja, fruit, [0.0], [far]), _sweep_around(ninja, fruit, [0.1], [inside])]
+    assert clearance.harm(passing, [fruit], frozenset({1})) == Harm(0, 0, 0.0, 0, 1)
+    assert clearance.harm(meeting, [fruit], frozenset({1})) == Harm(0, 0, 0.0, 1, 1)
+    assert clearance.harm(passing, [fruit], frozenset({1})) < clearance.harm(meeting, [fruit], frozenset({1}))
+    bomb = _prediction(is_bomb=True)
+    assert clearance.harm(meeting, [bomb], frozenset({1})).fruits_struck == 0

@@ -625,16 +625,18 @@ def test_a_dodge_under_way_carries_on_while_it_stays_clear(ninja, solver):
 
 def test_the_least_harmful_ending_touches_no_bomb_first():
     """When no ending is clear the planner takes the least harmful: touching no bomb first, then coming near
-    as few bombs as possible, then the shallowest into a bomb's margin, then near the fewest objects."""
+    as few bombs as possible, then the shallowest into a bomb's margin, then meeting the fewest fruit, then
+    near the fewest objects."""
     from fruitninja.planning.clearance import CLEAR, Harm
 
-    touches = Harm(bombs_touched=1, bombs_too_close=1, bomb_intrusion_m=0.02, objects_too_close=1)
-    two_bombs = Harm(0, 2, 0.02, 2)
-    deep = Harm(0, 1, 0.12, 1)
-    shallow_among_fruit = Harm(0, 1, 0.03, 4)
-    fruit_only = Harm(0, 0, 0.0, 2)
-    assert CLEAR < fruit_only < shallow_among_fruit < deep < two_bombs < touches
-    assert CLEAR.clear and not fruit_only.clear
+    touches = Harm(bombs_touched=1, bombs_too_close=1, bomb_intrusion_m=0.02, fruits_struck=0, objects_too_close=1)
+    two_bombs = Harm(0, 2, 0.02, 0, 2)
+    deep = Harm(0, 1, 0.12, 0, 1)
+    shallow_among_fruit = Harm(0, 1, 0.03, 1, 4)
+    strikes_a_fruit = Harm(0, 0, 0.0, 1, 1)
+    fruit_only = Harm(0, 0, 0.0, 0, 2)
+    assert CLEAR < fruit_only < strikes_a_fruit < shallow_among_fruit < deep < two_bombs < touches
+    assert CLEAR.clear and not fruit_only.clear and not strikes_a_fruit.clear
 
 
 @pytest.mark.parametrize("solver", ["ik", "kto"])
@@ -654,7 +656,7 @@ def test_a_dodge_under_way_that_is_no_longer_clear_carries_on_unless_a_new_endin
     moving = dataclasses.replace(moving, previous=dodge, predictions=(moving.predictions[0], late))
     replaced = plan_swing(moving)
     assert replaced.trajectory is not None and replaced.purpose in ("stop", "dodge"), replaced.message
-    worse = Harm(bombs_touched=2, bombs_too_close=2, bomb_intrusion_m=0.5, objects_too_close=3)
+    worse = Harm(bombs_touched=2, bombs_too_close=2, bomb_intrusion_m=0.5, fruits_struck=0, objects_too_close=3)
     monkeypatch.setattr(wave.WavePlanner, "_ending_harm", staticmethod(lambda problem: worse))
     kept = plan_swing(moving)
     assert kept.trajectory is None and kept.message.startswith("the dodge under way carries on"), kept.message

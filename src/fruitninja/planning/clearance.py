@@ -59,12 +59,15 @@ REST_SAMPLE_SPACING_S = 0.02
 class Harm:
     """How badly a motion that is not clear comes to the objects in view, compared field by field (less is
     less harm): the bombs the blade is predicted to touch, the bombs it comes within their margin of, how
-    deep it comes into a bomb's margin (m, to the centimetre), the objects it comes within their margin of.
-    Touching a bomb ends the round; passing near one may still miss it, so the shallower the better."""
+    deep it comes into a bomb's margin (m, to the centimetre), the fruit the blade is predicted to meet, the
+    objects it comes within their margin of. Touching a bomb ends the round; passing near one may still miss
+    it, so the shallower the better. A fruit met on its predicted path is bumped, and one that meets a blade
+    at rest or braking knocks the arm past its speed limits; one passing within its margin may well miss it."""
 
     bombs_touched: int
     bombs_too_close: int
     bomb_intrusion_m: float
+    fruits_struck: int
     objects_too_close: int
 
     @property
@@ -73,7 +76,7 @@ class Harm:
         return self.objects_too_close == 0
 
 
-CLEAR = Harm(0, 0, 0.0, 0)
+CLEAR = Harm(0, 0, 0.0, 0, 0)
 """The harm of a motion clear of everything."""
 
 
@@ -181,7 +184,7 @@ class Clearance:
 
     def harm(self, sweeps: list[BladeSweep], objects: list[FruitPrediction], too_close: frozenset[int]) -> Harm:
         """The ``Harm`` of a motion made of ``sweeps`` whose blade comes within the margin of the objects
-        ``too_close`` (ids among ``objects``), judged on the bombs among them."""
+        ``too_close`` (ids among ``objects``), judged on the bombs among them and on the fruit it meets."""
         sampled = [sweep for sweep in sweeps if len(sweep.times)]
         bombs = [o for o in objects if o.is_bomb and o.fruit_id in too_close]
         touched, intrusion = 0, 0.0
@@ -190,7 +193,9 @@ class Clearance:
             touched += any(bool(np.any(g <= 0.0)) for g in gaps)
             for sweep, g in zip(sampled, gaps, strict=True):
                 intrusion = max(intrusion, float(np.max(self.margins(sweep, bomb) - g)))
-        return Harm(touched, len(bombs), round(intrusion, 2), len(too_close))
+        struck = sum(any(bool(np.any(self.gaps(sweep, o) <= 0.0)) for sweep in sampled)
+                     for o in objects if not o.is_bomb and o.fruit_id in too_close)
+        return Harm(touched, len(bombs), round(intrusion, 2), struck, len(too_close))
 
     def strikes_target_early(self, sweep: BladeSweep, prediction: FruitPrediction, cut_time_s: float) -> bool:
         """True when the blade comes too close to the fruit it is swinging at before the cut (see
