@@ -271,6 +271,20 @@ def format_checks(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _integer_option(text: str, option: str, low: int, high: int, accepted: str) -> int:
+    """``text`` as an integer in [``low``, ``high``]; otherwise one line naming ``option`` and what it
+    accepts (``accepted``), exit 2."""
+    from fruitninja.bench.study import fail
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not low <= value <= high:
+        fail(f"{option} must be an integer in {accepted}, got {text!r}")
+    return value
+
+
 def _parse_processes(text: str) -> list[int]:
     try:
         counts = [int(part) for part in text.split(",") if part.strip()]
@@ -329,27 +343,12 @@ def command(policy, episodes_text, env_id, seed_text, oracle, observations, proc
             sys.exit(1)
         return
 
-    try:
-        episodes = int(episodes_text)
-    except ValueError:
-        episodes = 0
-    if not 1 <= episodes <= 1_000_000:
-        fail(f"--episodes must be an integer in [1, 1000000], got {episodes_text!r}")
-    try:
-        seed = int(seed_text)
-    except ValueError:
-        seed = -1
-    if not 0 <= seed < 2**63 - 1_000_000:
-        fail(f"--seed must be an integer in [0, 2^63 - 1000000), got {seed_text!r}")
+    episodes = _integer_option(episodes_text, "--episodes", 1, 1_000_000, "[1, 1000000]")
+    seed = _integer_option(seed_text, "--seed", 0, 2**63 - 1_000_001, "[0, 2^63 - 1000000)")
     processes = _parse_processes(processes_text)
     if not processes:
         fail(f"--processes must be distinct integers in [1, 64], comma-separated, got {processes_text!r}")
-    try:
-        rounds = int(rounds_text)
-    except ValueError:
-        rounds = 0
-    if not 1 <= rounds <= 100:
-        fail(f"--rounds must be an integer in [1, 100], got {rounds_text!r}")
+    rounds = _integer_option(rounds_text, "--rounds", 1, 100, "[1, 100]")
     spin_wait_ms = None
     if spin_wait_text is not None:
         try:
