@@ -75,6 +75,12 @@ class Harm:
         """True when the motion keeps its margin from every object."""
         return self.objects_too_close == 0
 
+    @property
+    def strikes(self) -> bool:
+        """True when the blade is predicted to meet a fruit or to come within a bomb's margin (which it must
+        never touch), not just to pass within a fruit's margin."""
+        return self.fruits_struck > 0 or self.bombs_too_close > 0
+
 
 CLEAR = Harm(0, 0, 0.0, 0, 0)
 """The harm of a motion clear of everything."""

@@ -1014,7 +1014,7 @@ class PlanningRound:
             return ready
         from_key = self.root_key if not node.steps else node.last.key
         ignore = set(node.cut)
-        best, best_sweeps = None, []
+        best = None
         for index in range(1 + len(DODGE_POSES) + len(LOCAL_DODGES)):
             ending = self.planner.memo.get(("ending", from_key, index), lambda i=index: self._make_ending(node, i))
             if ending is None or id(ending.segments) in self.excluded:
@@ -1028,14 +1028,13 @@ class PlanningRound:
             if best is None or harm < best.harm:
                 best = Tail(start_s=ending.start_s, segments=ending.segments, conflicts=conflicts,
                             dodges=ending.dodges, harm=harm)
-                best_sweeps = [ending.sweep, ending.rest]
         if not node.steps:
             if best is None:
                 # No way to bring the arm to rest within the limits (a swing under way at speed): it is left to
                 # that swing, unless the swing would strike something.
                 _, struck, _ = self.planner.struck_under_way(self, self.planner.aimed_at_by_under_way(self))
                 return self._swerve(None) if struck else None
-            return self._swerve(best) if self._strikes(best_sweeps, best.conflicts) else best
+            return self._swerve(best) if best.harm.strikes else best
         if best is None:
             self.note(node.last.fruit_id, "tail", "after cutting it the arm cannot come to rest within its limits")
         else:
@@ -1391,13 +1390,6 @@ class PlanningRound:
             if segments is None:
                 return None
         return self._motion("direct", self.now_s, segments, 0, self.now_s)
-
-    def _strikes(self, sweeps: list[BladeSweep], conflicts: frozenset[int]) -> bool:
-        """Whether the blade along ``sweeps`` is predicted to meet one of the fruit ``conflicts`` (ids), or to
-        come within a bomb's margin (which it must never touch), not just to pass within a fruit's margin."""
-        return any(self._by_id[i].is_bomb or any(np.any(self.planner.clearance.gaps(sweep, self._by_id[i]) <= 0.0)
-                                                 for sweep in sweeps if len(sweep.times))
-                   for i in conflicts)
 
     def _swerve(self, best: Tail | None) -> Tail | None:
         """The first of ``SWERVES`` from the arm's state that keeps the blade clear of every object in view,
