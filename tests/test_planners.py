@@ -472,8 +472,9 @@ def _beside(ninja, plan, prediction, offset_K: np.ndarray, fruit_id: int) -> Fru
 @pytest.mark.parametrize("solver", ["ik", "kto"])
 def test_a_fruit_beside_the_target_along_the_edge_is_cut_by_the_same_stroke(ninja, solver):
     """Two fruit side by side along the blade: one stroke cuts both (a swept cut), edge first and fast
-    enough; a fruit beside the blade's flat is not swept (the blade keeps clear of it or cuts it by its own
-    swing)."""
+    enough; a fruit beside the blade's flat is not swept by the swing made for the other: the blade keeps
+    clear of it, cuts it by its own swing, or, at another moment, meets both with the edge (a paired cut),
+    edge first and fast enough."""
     plan_swing = _planner(ninja, solver)
     request = _request(ninja, 2)
     alone = plan_swing(request)
@@ -495,7 +496,12 @@ def test_a_fruit_beside_the_target_along_the_edge_is_cut_by_the_same_stroke(ninj
 
     flat_side = _beside(ninja, alone, request.prediction, np.array([0.0, 0.0, 0.09]), 1)
     other = plan_swing(dataclasses.replace(request, predictions=(request.prediction, flat_side)))
-    assert all(c.q is not None for c in other.cuts), other.summary()
+    assert other.success, other.message
+    for cut in other.cuts:
+        if cut.q is None:  # swept: only by a stroke made to meet it edge first
+            assert abs(cut.time_s - alone.predicted_cut_time_s) > 0.1, other.summary()
+            assert cut.edge_angle_deg <= requirement.max_edge_angle_deg - 10.0
+            assert cut.normal_speed_mps >= 1.25 * cut.required_normal_speed_mps
 
 
 @pytest.mark.parametrize("solver", ["ik", "kto"])

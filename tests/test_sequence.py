@@ -33,12 +33,21 @@ class Problem:
     def __init__(self):
         self.fruits = [_fruit(0), _fruit(1)]
         self.times = {0: [0.5, 1.0], 1: [1.3]}
+        self.made: list[tuple[int, float]] = []
 
     def options(self, node: Node, fruit: FruitPrediction):
         for time_s in self.times[fruit.fruit_id]:
             if time_s > node.time_s:
-                yield Candidate(fruit=fruit, cut=CutState(time_s), confidence=None, chance=1.0,
-                                key=(fruit.fruit_id, time_s))
+                yield self._candidate(fruit, time_s)
+
+    def alternatives(self, node: Node, fruit: FruitPrediction, around_s: float, gap_s: float):
+        times = [t for t in self.times[fruit.fruit_id] if t > node.time_s and abs(t - around_s) >= gap_s]
+        for time_s in sorted(times, key=lambda t: abs(t - around_s)):
+            yield self._candidate(fruit, time_s)
+
+    def _candidate(self, fruit: FruitPrediction, time_s: float) -> Candidate:
+        self.made.append((fruit.fruit_id, time_s))
+        return Candidate(fruit=fruit, cut=CutState(time_s), confidence=None, chance=1.0, key=(fruit.fruit_id, time_s))
 
     def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
         origin = node.last.key if node.steps else None
@@ -68,6 +77,33 @@ def test_with_several_fruit_a_later_moment_of_one_fruit_is_weighed_for_the_other
     assert [(s.candidate.fruit_id, s.candidate.time_s) for s in alone.best.steps] == [(0, 0.5)]
 
 
+class TooSoonProblem(Problem):
+    """Fruit 0 scores best at 1.0 s, then at 0.3, 0.35 and 0.4 s, which no motion reaches in time, then at 0.7 s;
+    fruit 1 can be cut only at 1.3 s, right after fruit 0's cut at 0.7 s."""
+
+    def __init__(self):
+        super().__init__()
+        self.times = {0: [1.0, 0.3, 0.35, 0.4, 0.7], 1: [1.3]}
+
+    def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
+        origin = node.last.key if node.steps else None
+        reachable = (candidate.fruit_id == 0 and candidate.time_s >= 0.7
+                     or candidate.fruit_id == 1 and origin == (0, 0.7))
+        return [Transition(kind="direct", start_s=node.time_s, segments=(), stop_segments=0,
+                           swing_start_s=node.time_s, conflicts=frozenset())] if reachable else []
+
+
+def test_another_moment_is_tried_nearest_the_first_reachable_one_first():
+    """The better-scoring moments of fruit 0 that no motion reaches (0.3–0.4 s) do not use up the tries of
+    another moment: 0.7 s, the nearest to its first reachable cut (1.0 s) at least ALTERNATIVE_GAP_S away,
+    is tried first, and with it fruit 1 is cut too."""
+    problem = TooSoonProblem()
+    root = Node(steps=(), cut=frozenset(), state=REST, time_s=0.0, value=0.0)
+    found = search(problem, root, problem.fruits)
+    assert [(s.candidate.fruit_id, s.candidate.time_s) for s in found.best.steps] == [(0, 0.7), (1, 1.3)]
+    assert (0, 0.3) not in problem.made
+
+
 class EitherProblem(Problem):
     """Fruit 0 (chance 0.8) and fruit 1 (chance 0.9) can each be cut from the start, never both; fruit 2 only
     right after fruit 1."""
@@ -81,6 +117,9 @@ class EitherProblem(Problem):
         if time_s > node.time_s:
             yield Candidate(fruit=fruit, cut=CutState(time_s), confidence=None, chance=self.chances[fruit.fruit_id],
                             key=(fruit.fruit_id, time_s))
+
+    def alternatives(self, node: Node, fruit: FruitPrediction, around_s: float, gap_s: float):
+        return iter(())  # one moment per fruit
 
     def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
         origin = node.last.fruit_id if node.steps else None

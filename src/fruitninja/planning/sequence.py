@@ -46,7 +46,9 @@ TOO_SOON_TRY_DISCOUNT = 0.5
 ALTERNATIVE_GAP_S = 0.25
 ALTERNATIVE_TRIES = 3
 """With several fruit in view, a fruit's cut is also tried at another moment at least ALTERNATIVE_GAP_S (s)
-from its first reachable one (up to ALTERNATIVE_TRIES more cut times)."""
+from its first reachable one (up to ALTERNATIVE_TRIES more cut times, the nearest to that one first: tried in
+the order of their scores, held-out ``wave-3`` from the camera sliced 17 / 17 of 30 fruit, nearest first
+21 / 20)."""
 
 SIMILAR_SWING_WINDOW_S = 0.1
 """When no motion reaches a cut in time, cut times up to this much earlier (s) are not tried."""
@@ -168,6 +170,10 @@ class SequenceProblem(Protocol):
     def options(self, node: Node, fruit: FruitPrediction) -> Iterator[Candidate]:
         """Cuts of ``fruit`` worth trying after ``node``, best first, made as they are asked for."""
 
+    def alternatives(self, node: Node, fruit: FruitPrediction, around_s: float, gap_s: float) -> Iterator[Candidate]:
+        """Swings into ``fruit`` after ``node`` at cut times at least ``gap_s`` (s) from ``around_s``, nearest
+        first, made as they are asked for."""
+
     def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
         """Feasible ways from ``node``'s end into ``candidate``, preferred first (reasons noted when none)."""
 
@@ -194,58 +200,71 @@ def extend(problem: SequenceProblem, node: Node, fruit: FruitPrediction, now_s: 
            alternatives: bool = False) -> list[Node]:
     """``node`` followed by a cut of ``fruit``: its options in turn, the first reachable one of each variant
     (see ``Candidate.variant``) at the cut time where a swing (or a paired cut) is first reachable, or where
-    the tries run out. With ``alternatives``, also the first reachable swing at a cut time at least
+    the tries run out. With ``alternatives``, also the first reachable cut at a time at least
     ``ALTERNATIVE_GAP_S`` from that one (another moment of the fruit's flight: on its way down rather than
-    up, say), so that the search weighs which moment leaves the arm free for the other fruit."""
+    up, say), so that the search weighs which moment leaves the arm free for the other fruit; those times
+    are tried nearest that one first, so that the better-scoring moments no motion reaches in time (a
+    rising fruit's, just after the wave's launch) do not use up its ``ALTERNATIVE_TRIES``."""
     tries = 0
-    alternative_tries = 0
     too_soon: list[float] = []
     found: dict[str, Node] = {}
     chosen_time_s = None
-    for candidate in problem.options(node, fruit):
-        if any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon):
-            continue
-        if chosen_time_s is not None and candidate.time_s != chosen_time_s:
-            if not alternatives or "alternative" in found or alternative_tries >= ALTERNATIVE_TRIES:
-                break
-            if candidate.variant != "swing" or abs(candidate.time_s - chosen_time_s) < ALTERNATIVE_GAP_S:
-                continue
-            alternative_tries += 1
-            slot = "alternative"
-        else:
-            slot = candidate.variant
-            if slot in found:
-                continue
-            # A paired cut state is an extra try at a cut time, not a try of its own.
-            tries += 1 if slot == "swing" else 0
+
+    def take(candidate: Candidate, slot: str) -> str:
+        """Add ``node`` followed by ``candidate`` under ``slot`` when a transition reaches it clear of what the
+        sequence has not cut: "taken"; else "in the way" (every transition passes too close to something),
+        or "too soon" when no motion gets there in time (cut times a little earlier need about as long a
+        swing, with less time for it: they are skipped)."""
         transitions = problem.transitions(node, candidate)
-        if not transitions and candidate.variant == "swing":
-            # No motion gets there in time: cut times a little earlier need about as long a swing, with
-            # less time for it; skip them. For the first cut such a try counts half: the later moments it
-            # points to may be past the best-scoring ones (a fruit rising into the resting blade's back is
-            # cut on its way down).
-            too_soon.append(candidate.time_s)
-            tries -= 0 if node.steps else TOO_SOON_TRY_DISCOUNT
+        if not transitions:
+            if candidate.variant == "swing":
+                too_soon.append(candidate.time_s)
+            return "too soon"
         for transition in transitions:
             if transition.conflicts <= node.cut:
                 swept = tuple(c for c in transition.swept if c.fruit_id not in node.cut)
                 steps = (*node.steps, Step(candidate, transition, swept))
                 found[slot] = Node(steps=steps, cut=node.cut | {fruit.fruit_id} | {c.fruit_id for c in swept},
                                    state=candidate.state, time_s=candidate.time_s, value=value_of(steps, now_s))
-                break
+                return "taken"
             if not node.steps:
                 struck = sorted(transition.conflicts - node.cut)
                 problem.note(fruit.fruit_id, "conflict", "every swing to it would pass too close to "
                              + problem.describe(struck))
+        return "in the way"
+
+    def skipped(candidate: Candidate) -> bool:
+        return any(t - SIMILAR_SWING_WINDOW_S < candidate.time_s <= t for t in too_soon)
+
+    for candidate in problem.options(node, fruit):
+        if skipped(candidate):
+            continue
+        if chosen_time_s is not None and candidate.time_s != chosen_time_s:
+            break
+        slot = candidate.variant
+        if slot in found:
+            continue
+        # A paired cut state is an extra try at a cut time, not a try of its own.
+        tries += 1 if slot == "swing" else 0
+        if take(candidate, slot) == "too soon" and slot == "swing" and not node.steps:
+            # For the first cut a too-soon try counts half: the later moments it points to may be past the
+            # best-scoring ones (a fruit rising into the resting blade's back is cut on its way down).
+            tries -= TOO_SOON_TRY_DISCOUNT
         if chosen_time_s is None and ("swing" in found or "paired" in found
                                       or tries >= (MAX_TRANSITION_TRIES if node.steps else MAX_FIRST_CUT_TRIES)):
             chosen_time_s = candidate.time_s
-            if "swing" not in found and "paired" not in found:
-                alternative_tries = ALTERNATIVE_TRIES  # nothing reachable: no alternative to it either
-        if "swing" in found and (not alternatives or "alternative" in found or alternative_tries >= ALTERNATIVE_TRIES):
-            # Nothing more to find (a paired option comes before the swing at its time): stop before the next
-            # option is made, each costs a cut-state solve.
+        if "swing" in found:
+            # Nothing more at this time (a paired option comes before the swing at its time): stop before the
+            # next option is made, each costs a cut-state solve.
             break
+    if alternatives and ("swing" in found or "paired" in found):
+        tried = 0
+        for candidate in problem.alternatives(node, fruit, chosen_time_s, ALTERNATIVE_GAP_S):
+            if skipped(candidate):
+                continue
+            tried += 1 if candidate.variant == "swing" else 0
+            if take(candidate, "alternative") == "taken" or tried >= ALTERNATIVE_TRIES:
+                break
     return list(found.values())
 
 

@@ -745,18 +745,32 @@ class PlanningRound:
             continuation = self._continuation(node, fruit)
             if continuation is not None:
                 yield continuation
+        yield from self._cuts_at(node, fruit, self._ranked_times(fruit))
+
+    def alternatives(self, node: Node, fruit: FruitPrediction, around_s: float, gap_s: float) -> Iterator[Candidate]:
+        """Cuts of ``fruit`` after ``node`` at its cut times at least ``gap_s`` (s) from ``around_s`` (s), nearest
+        first (of two as near, the better-scoring), each time's paired cut first as in ``options``."""
+        times = [t for t in self._ranked_times(fruit) if abs(t - around_s) >= gap_s - 1e-9]
+        yield from self._cuts_at(node, fruit, sorted(times, key=lambda t: round(abs(t - around_s), 6)))
+
+    def _cuts_at(self, node: Node, fruit: FruitPrediction, times: list[float]) -> Iterator[Candidate]:
+        """At each of ``times`` (s) in turn that a cut after ``node`` may take, the cut of ``fruit`` whose swing
+        also meets the fruit then beside it (a paired cut), when one is, then its own swing; cut states chosen
+        near where the arm comes to rest after ``node``."""
+        first = not node.steps
         reference = self._rest_after(node)
         earliest = node.time_s + (MIN_FIRST_CUT_S if first else MIN_CUT_GAP_S)
-        for time_s in self._ranked_times(fruit):
-            if time_s >= earliest - 1e-9:
-                partner = self._partner(node, fruit, time_s)
-                if partner is not None:
-                    paired = self.paired_candidate(fruit, partner, time_s, reference)
-                    if paired is not None:
-                        yield paired
-                candidate = self.candidate(fruit, time_s, reference, record=first)
-                if candidate is not None:
-                    yield candidate
+        for time_s in times:
+            if time_s < earliest - 1e-9:
+                continue
+            partner = self._partner(node, fruit, time_s)
+            if partner is not None:
+                paired = self.paired_candidate(fruit, partner, time_s, reference)
+                if paired is not None:
+                    yield paired
+            candidate = self.candidate(fruit, time_s, reference, record=first)
+            if candidate is not None:
+                yield candidate
 
     def _partner(self, node: Node, fruit: FruitPrediction, time_s: float) -> FruitPrediction | None:
         """The fruit nearest ``fruit`` at ``time_s`` (s) that ``node`` has not cut, when near enough for the
