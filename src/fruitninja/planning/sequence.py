@@ -171,8 +171,8 @@ class SequenceProblem(Protocol):
         """Cuts of ``fruit`` worth trying after ``node``, best first, made as they are asked for."""
 
     def alternatives(self, node: Node, fruit: FruitPrediction, around_s: float, gap_s: float) -> Iterator[Candidate]:
-        """Swings into ``fruit`` after ``node`` at cut times at least ``gap_s`` (s) from ``around_s``, nearest
-        first, made as they are asked for."""
+        """Cuts of ``fruit`` after ``node`` at cut times at least ``gap_s`` (s) from ``around_s``, nearest first
+        (at each time as ``options`` gives them there), made as they are asked for."""
 
     def transitions(self, node: Node, candidate: Candidate) -> list[Transition]:
         """Feasible ways from ``node``'s end into ``candidate``, preferred first (reasons noted when none)."""
