@@ -9,7 +9,9 @@ reference poses: home, the two poses that hold the katana where home does with i
 ``--references`` random poses. A cut state counts when it cuts (edge first within the cutting rule's angle
 less the planners' margin, fast enough). A chain of such cuts, one per fruit, is feasible when every joint,
 on its own, can get from one cut state to the next in the time between them, accelerating and cruising at
-the planning limits (bang-coast-bang); the first cut is reached from rest at ``--start-pose`` (home, the
+the planning limits (bang-coast-bang), arriving at the next cut's speed exactly when it is due (a joint
+that must keep its speed through a short move may not have time to brake and come back, however little
+the move); the first cut is reached from rest at ``--start-pose`` (home, the
 paper's pose, by default; ``edge-up`` is where our planners rest and each episode starts the arm), starting
 once the fruit has flown ``--seen-after`` s. The ceiling of an episode is the longest feasible chain.
 
@@ -86,6 +88,30 @@ def joint_move_times_s(dq: np.ndarray, v0: np.ndarray, v1: np.ndarray, v_limit: 
     return best
 
 
+def joint_moves_in(dq: np.ndarray, v0: np.ndarray, v1: np.ndarray, duration_s: np.ndarray, v_limit: np.ndarray,
+                   a_limit: np.ndarray) -> np.ndarray:
+    """Whether every joint (the last axis) can move ``dq`` (rad) from speed ``v0`` to ``v1`` (rad/s) in exactly
+    ``duration_s`` (s; one per row) within ``v_limit`` (rad/s) and ``a_limit`` (rad/s²). Arrays broadcast.
+
+    A joint's course of that duration that accelerates fully from ``v0`` to a cruise speed c, cruises, then
+    accelerates fully to ``v1`` covers more the larger c is; the least and the largest c for which it fits
+    (the cruise shrunk to nothing or c at the speed limit) bound what any course within the limits covers in
+    that time. Least time alone (``joint_move_times_s``) is not enough: arriving later at a speed is not
+    always possible."""
+    dq, v0, v1 = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (dq, v0, v1)))
+    T = np.asarray(duration_s, dtype=float)[..., None]
+    lowest = np.maximum(-v_limit, 0.5 * (v0 + v1 - a_limit * T))
+    highest = np.minimum(v_limit, 0.5 * (v0 + v1 + a_limit * T))
+
+    def covered(c: np.ndarray) -> np.ndarray:
+        ramp_in, ramp_out = np.abs(c - v0) / a_limit, np.abs(v1 - c) / a_limit
+        return 0.5 * (v0 + c) * ramp_in + c * np.maximum(T - ramp_in - ramp_out, 0.0) + 0.5 * (c + v1) * ramp_out
+
+    fits = ((lowest <= highest) & (np.abs(v0) <= v_limit + 1e-9) & (np.abs(v1) <= v_limit + 1e-9)
+            & (dq >= covered(lowest) - 1e-9) & (dq <= covered(highest) + 1e-9))
+    return np.all(fits, axis=-1) & (T[..., 0] > 0.0)
+
+
 def cut_options(launches, solver: CutStateSolver, requirements, references, time_step_s: float,
                 latest_s: float, seen_after_s: float) -> list[CutOption]:
     """Every cut state that cuts, for every fruit of ``launches``, every ``time_step_s`` (s) of its flight
@@ -109,7 +135,7 @@ def cut_options(launches, solver: CutStateSolver, requirements, references, time
 def longest_chain(options: list[CutOption], start_q: np.ndarray, ready_s: dict[int, float],
                   limits: MotionLimits) -> list[CutOption]:
     """The longest chain of ``options`` (time-ordered), one per fruit, each reachable from the one before
-    (``joint_move_times_s`` for every joint within the time between them) and the first from rest at
+    (``joint_moves_in`` the time between them) and the first from rest at
     ``start_q`` (rad) starting at its fruit's ``ready_s`` (sim time, s).
 
     Dynamic programming over (last cut, the fruit already cut whose options are still to come): a fruit whose
@@ -134,9 +160,9 @@ def longest_chain(options: list[CutOption], start_q: np.ndarray, ready_s: dict[i
             best[k][bit[fruit[k]] & open_at(times[k])] = (1, -1, 0)
     for j in range(1, len(options)):
         gaps = times[j] - times[:j]
-        needs = np.max(joint_move_times_s(q[j] - q[:j], qdot[:j], qdot[j], limits.v_limit, limits.a_limit), axis=1)
+        reachable = joint_moves_in(q[j] - q[:j], qdot[:j], qdot[j], gaps, limits.v_limit, limits.a_limit)
         mask_j = open_at(times[j])
-        for k in np.flatnonzero((needs <= gaps) & (gaps > 0.0)):
+        for k in np.flatnonzero(reachable):
             for cut, (count, _, _) in best[k].items():
                 if cut & bit[fruit[j]]:
                     continue

@@ -53,6 +53,22 @@ def test_the_least_move_time_is_the_least(dq, v0, v1):
     assert not _reachable_in(dq, v0, v1, v_limit, a_limit, 0.95 * least - 0.005)
 
 
+@pytest.mark.parametrize(("dq", "v0", "v1", "duration"), [
+    (1.0, 0.0, 0.0, 1.2), (1.0, 0.0, 0.0, 0.5), (2.0, 0.5, -0.5, 2.0), (0.1, 1.4, 1.4, 0.3), (0.1, 1.4, 1.4, 0.9),
+    (-0.4, 1.0, 1.0, 0.8), (0.3, 1.2, -1.2, 0.45), (0.3, 1.2, -1.2, 0.3)])
+def test_a_move_in_exactly_the_time_given_is_judged_as_brute_force_finds(dq, v0, v1, duration):
+    """``joint_moves_in`` answers as a search over every course of full, zero or reversed acceleration does,
+    also where the least time is shorter than the time given but no course arrives that late (a joint kept
+    fast through a short move: 0.1 rad at 1.4 rad/s in 0.3 s)."""
+    v_limit, a_limit = 1.5, 6.0
+    expected = _reachable_in(dq, v0, v1, v_limit, a_limit, duration)
+    assert bool(ceiling.joint_moves_in(np.array([dq]), np.array([v0]), np.array([v1]), np.array(duration),
+                                       np.array([v_limit]), np.array([a_limit]))) == expected
+    least = float(ceiling.joint_move_times_s(dq, v0, v1, v_limit, a_limit))
+    if (dq, v0, v1, duration) == (0.1, 1.4, 1.4, 0.3):
+        assert least < duration and not expected
+
+
 def test_the_longest_chain_takes_one_cut_per_fruit_and_only_reachable_steps(ninja):
     """Three fruit: two whose cuts the arm can reach one after the other, a third too far from both in too
     little time; a fruit offered twice is cut once."""
@@ -69,6 +85,21 @@ def test_the_longest_chain_takes_one_cut_per_fruit_and_only_reachable_steps(ninj
     assert [o.fruit_id for o in late] == [0, 1]  # fruit 1 reached from fruit 0's cut, not from rest
     alone = ceiling.longest_chain(options[3:], home, {2: 0.0}, limits)
     assert [o.fruit_id for o in alone] == [2]
+
+
+def test_a_chain_step_must_arrive_when_its_cut_is_due(ninja):
+    """Two cuts 0.1 s apart with joint A1 at 1.4 rad/s through both: 0.05 rad between them is less than A1
+    covers at that speed in 0.1 s even braking hard, so the second is out of the chain though its least time
+    (0.036 s) fits; 0.14 rad is covered."""
+    limits = MotionLimits.for_arm(ninja, 0.9)
+    home = ninja.home_q
+    moving = np.array([1.4, 0, 0, 0, 0, 0, 0])
+    first = ceiling.CutOption(0, 1.0, home.copy(), moving)
+    ready = {0: 0.0, 1: 0.0}
+    too_near = ceiling.CutOption(1, 1.1, home + 0.05 * np.eye(7)[0], moving)
+    in_step = ceiling.CutOption(1, 1.1, home + 0.14 * np.eye(7)[0], moving)
+    assert [o.fruit_id for o in ceiling.longest_chain([first, too_near], home, ready, limits)] in ([0], [1])
+    assert [o.fruit_id for o in ceiling.longest_chain([first, in_step], home, ready, limits)] == [0, 1]
 
 
 def test_the_first_cut_is_reached_from_the_start_pose(ninja):
