@@ -10,8 +10,8 @@ reference poses: home, the two poses that hold the katana where home does with i
 less the planners' margin, fast enough). A chain of such cuts, one per fruit, is feasible when every joint,
 on its own, can get from one cut state to the next in the time between them, accelerating and cruising at
 the planning limits (bang-coast-bang), arriving at the next cut's speed exactly when it is due (a joint
-that must keep its speed through a short move may not have time to brake and come back, however little
-the move); the first cut is reached from rest at ``--start-pose`` (home, the
+that must be fast at both cuts covers ground quickly: to take longer over a short move it must brake and
+come back, which the time may not allow); the first cut is reached from rest at ``--start-pose`` (home, the
 paper's pose, by default; ``edge-up`` is where our planners rest and each episode starts the arm), starting
 once the fruit has flown ``--seen-after`` s. The ceiling of an episode is the longest feasible chain.
 
