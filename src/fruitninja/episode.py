@@ -307,12 +307,12 @@ class EpisodeResult:
             "real_time_factor": self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else None,
             **self.extra,
         }
+        scenario = scenario_as_dict(self.scenario)
         return {
-            "fruitninja": {"version": __version__, "command": command,
-                           "scenario_hash": scenario_hash(self.scenario),
+            "fruitninja": {"version": __version__, "command": command, "scenario_hash": scenario_hash(scenario),
                            "wall_clock_fields": list(WALL_CLOCK_FIELDS)},
             **rounded(results),
-            "scenario": scenario_as_dict(self.scenario),
+            "scenario": scenario,
         }
 
 
@@ -925,12 +925,8 @@ def _speed_traces(ninja: NinjaModel, times: np.ndarray, states: np.ndarray,
     blade = ninja.blade
     ends_K = (np.array([0.0, blade.y_min, 0.0]), np.array([0.0, blade.y_max, 0.0]))
     picked_states = states[::every]
-    twists = np.empty((len(picked_states), 6))
-    rotations = np.empty((len(picked_states), 3, 3))
-    for i, x in enumerate(picked_states):
-        # The katana's spatial velocity once per sample; each point's follows: v_C = v_K + ω × (p_C − p_K).
-        twists[i] = ninja.point_jacobian(x[:nq], np.zeros(3)) @ x[nq:]
-        rotations[i] = ninja.katana_frame.CalcPoseInWorld(ninja.context).rotation().matrix()  # q set above
+    # The katana's spatial velocity once per sample; each point's follows: v_C = v_K + ω × (p_C − p_K).
+    twists, rotations = ninja.katana_motions(picked_states[:, :nq], picked_states[:, nq:])
     omega, v_origin = twists[:, :3], twists[:, 3:]
     blade_speeds = np.max([np.linalg.norm(v_origin + np.cross(omega, rotations @ p_K), axis=1) for p_K in ends_K],
                           axis=0) if len(twists) else np.zeros(0)

@@ -467,14 +467,15 @@ def scenario_as_dict(scenario: Scenario) -> dict:
     return dataclasses.asdict(scenario)
 
 
-def scenario_hash(scenario: Scenario) -> str:
+def scenario_hash(scenario: Scenario | dict) -> str:
     """A short fingerprint (12 hex digits of SHA-1 over the sorted-key JSON, as the studies' hashes) of every
-    setting that can change an episode's results.
+    setting that can change an episode's results; ``scenario`` may also be given as ``scenario_as_dict``'s
+    values (left as they are).
 
     ``output_dir`` and ``record_replay`` are left out: where results go and whether a replay is recorded
     change no result.
     """
-    values = scenario_as_dict(scenario)
+    values = dict(scenario) if isinstance(scenario, dict) else scenario_as_dict(scenario)
     values.pop("output_dir", None)
     values.pop("record_replay", None)
     return hashlib.sha1(json.dumps(values, sort_keys=True).encode("utf-8")).hexdigest()[:12]

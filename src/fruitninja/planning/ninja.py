@@ -116,6 +116,23 @@ class NinjaModel:
     def point_jacobian(self, q: np.ndarray, p_KC: np.ndarray) -> np.ndarray:
         """6×7 spatial-velocity Jacobian [ω_W; v_WC] of point C fixed in K (p_KC in m), in W."""
         self.set_q(q)
+        return self._jacobian_here(p_KC)
+
+    def katana_motions(self, qs: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The katana frame's spatial velocity [ω_W; v_WK] (n, 6; rad/s, m/s) and R_WK (n, 3, 3) at each arm
+        state (``qs`` rad, ``vs`` rad/s, each (n, 7)): one Jacobian per state, as ``point_jacobian`` gives it
+        (only the positions are set: a Jacobian does not read the velocities)."""
+        twists = np.empty((len(qs), 6))
+        rotations = np.empty((len(qs), 3, 3))
+        origin = np.zeros(3)
+        for i, (q, v) in enumerate(zip(qs, vs, strict=True)):
+            self.plant.SetPositions(self.context, q)
+            twists[i] = self._jacobian_here(origin) @ v
+            rotations[i] = self.katana_frame.CalcPoseInWorld(self.context).rotation().matrix()
+        return twists, rotations
+
+    def _jacobian_here(self, p_KC: np.ndarray) -> np.ndarray:
+        """``point_jacobian`` at the configuration already set in the planning context."""
         return self.plant.CalcJacobianSpatialVelocity(
             self.context, JacobianWrtVariable.kV, self.katana_frame, np.asarray(p_KC, dtype=float),
             self.world_frame, self.world_frame)
