@@ -23,16 +23,17 @@ needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chr
 HANG_TIMEOUT_S = 45.0
 """A page renders in a few seconds here; a Chromium still running after this long has hung."""
 
-ATTEMPTS = 3
-"""Runs of Chromium a test makes before a hang fails it."""
+ATTEMPTS = 4
+"""Runs of Chromium a test makes before a hang fails it (a hung run had drawn its WebGL frames and never
+wrote its screenshot; by hand on 2026-12-25, hangs came several in a row)."""
 
 
 def run_chromium(arguments: list[str], scratch: Path, text: bool = False) -> subprocess.CompletedProcess:
     """Run headless Chromium (``FLAGS`` plus ``arguments``) with a fresh profile under ``scratch``.
 
-    Headless Chromium now and then hangs on start here (about once in a few dozen runs, with the same page
-    rendering in seconds the next time; on 2026-12-25 this test failed once in a suite that ran two
-    minutes longer than the next, most likely two hangs in a row): a run that outlasts
+    Headless Chromium now and then hangs here (about once in a dozen runs, with the same page rendering in
+    seconds the next time; on 2026-12-25 a suite failed with this test, and another with a failure not
+    recorded, each running two minutes longer than the next: most likely hangs in a row): a run that outlasts
     ``HANG_TIMEOUT_S`` is stopped with all its processes (its own session) and tried again with a new
     profile, up to ``ATTEMPTS`` runs in all.
     """
