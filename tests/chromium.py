@@ -16,7 +16,10 @@ import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--enable-unsafe-swiftshader", "--use-angle=swiftshader")
+         "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--run-all-compositor-stages-before-draw")
+"""``--run-all-compositor-stages-before-draw``: without it, a WebGL replay's ``--screenshot`` hung (never
+written, the browser never exiting) in 4 of 22 runs here on 2026-12-25; with it, in none of 36 (Chromium 150,
+the same 2.3 MB episode page; the screenshots the same, pixel for pixel)."""
 
 needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (.ci/run installs it)")
 
@@ -31,11 +34,9 @@ wrote its screenshot; by hand on 2026-12-25, hangs came several in a row)."""
 def run_chromium(arguments: list[str], scratch: Path, text: bool = False) -> subprocess.CompletedProcess:
     """Run headless Chromium (``FLAGS`` plus ``arguments``) with a fresh profile under ``scratch``.
 
-    Headless Chromium now and then hangs here (about once in a dozen runs, with the same page rendering in
-    seconds the next time; on 2026-12-25 a suite failed with this test, and another with a failure not
-    recorded, each running two minutes longer than the next: most likely hangs in a row): a run that outlasts
-    ``HANG_TIMEOUT_S`` is stopped with all its processes (its own session) and tried again with a new
-    profile, up to ``ATTEMPTS`` runs in all.
+    Headless Chromium used to hang here now and then (see ``FLAGS``), the same page rendering in seconds the
+    next time: a run that still outlasts ``HANG_TIMEOUT_S`` is stopped with all its processes (its own
+    session) and tried again with a new profile, up to ``ATTEMPTS`` runs in all.
     """
     for attempt in range(1, ATTEMPTS + 1):
         profile = scratch / f"chromium-profile-{attempt}"
