@@ -516,8 +516,8 @@ def _check_waves(scenario: Scenario) -> None:
            f"at most {MAX_OBJECTS} objects over all waves (count × hi)", w.objects_per_wave)
     last = w.last_launch_s()
     _check(_on_step_grid(last, dt) < duration, "waves",
-           f"waves whose launches end before sim.duration_s = {duration:g} s (first_wave_s + "
-           "(count - 1)·(spread_s + pause_s) + spread_s)", f"{last:g} s")
+           "launched by first_wave_s + (count - 1)·(spread_s + pause_s) + spread_s < sim.duration_s = "
+           f"{duration:g} s", round(last, 9))
 
 
 def _check_reachable(la: LaunchConfig) -> None:
