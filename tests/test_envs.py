@@ -99,10 +99,27 @@ def test_any_scenario_and_set_text_configure_it():
     ({"max_objects": 0}, "max_objects"),
     ({"bomb_penalty": -1.0}, "bomb_penalty"),
     ({"speed": 2}, "speed"),
+    # the wrong kind of value, each once accepted or failing with another error
+    ({"oracle": "yes"}, "oracle"),
+    ({"bomb_ends_episode": 1}, "bomb_ends_episode"),
+    ({"max_objects": 2.5}, "max_objects"),
+    ({"slice_reward": "a"}, "slice_reward"),
+    ({"control_period_s": "0.02"}, "control_period_s"),
+    ({"shaping_horizon_s": None}, "shaping_horizon_s"),
+    ({"render_size": (64.5, 80)}, "render_size"),
+    ({"render_size": 5}, "render_size"),
 ])
 def test_bad_settings_are_refused_naming_the_setting(settings, field):
     with pytest.raises(EnvConfigError, match=field):
         FruitNinjaEnv(scenario=oracle_scenario(), **settings)
+
+
+def test_numpy_settings_are_taken_as_pythons_own():
+    env = FruitNinjaEnv(scenario=oracle_scenario(), oracle=np.True_, max_objects=np.int64(3),
+                        render_size=np.array([64, 80]), slice_reward=np.float32(2.0))
+    assert env.config.oracle is True and type(env.config.max_objects) is int and env.config.render_size == (64, 80)
+    assert type(env.config.slice_reward) is float
+    assert env.observation_space["objects"].shape[0] == 3
 
 
 def test_planner_policy_slices_the_fruit_play_slices_and_in_place_resets_are_exact():

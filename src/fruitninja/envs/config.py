@@ -7,8 +7,12 @@ metres; rewards are unitless points per event or per metre.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
+
+import numpy as np
 
 OBSERVATION_KINDS = ("state", "rgbd")
 """``state``: the arm and the tracked objects as numbers; ``rgbd``: the camera's colour and depth images."""
@@ -72,15 +76,46 @@ def validate_env_config(config: EnvConfig, time_step_s: float) -> None:
             raise EnvConfigError(f"{name} must be {accepted}, got {value!r}")
 
     parse_observations(config.observations)
+    check(config.oracle is None or _is_flag(config.oracle), "oracle",
+          "true, false or None (the scenario's perception.oracle)", config.oracle)
+    check(_is_flag(config.bomb_ends_episode), "bomb_ends_episode", "true or false", config.bomb_ends_episode)
     period = config.control_period_s
-    steps = round(period / time_step_s) if math.isfinite(period) else 0
+    steps = round(period / time_step_s) if _is_number(period) and math.isfinite(period) else 0
     check(steps >= 1 and abs(steps * time_step_s - period) <= 1e-9 and period <= 1.0, "control_period_s",
           f"a multiple of the physics step sim.time_step_s = {time_step_s:g} s, at most 1 s", period)
-    check(1 <= config.max_objects <= 64, "max_objects", "an integer in [1, 64]", config.max_objects)
+    check(_is_integer(config.max_objects) and 1 <= config.max_objects <= 64, "max_objects", "an integer in [1, 64]",
+          config.max_objects)
     for name in ("slice_reward", "bump_penalty", "bomb_penalty", "limit_penalty", "shaping_per_m"):
         value = getattr(config, name)
-        check(math.isfinite(value) and 0.0 <= value <= 1000.0, name, "in [0, 1000]", value)
-    check(0.0 < config.shaping_horizon_s <= 10.0, "shaping_horizon_s", "in (0, 10]", config.shaping_horizon_s)
+        check(_is_number(value) and math.isfinite(value) and 0.0 <= value <= 1000.0, name, "in [0, 1000]", value)
+    horizon = config.shaping_horizon_s
+    check(_is_number(horizon) and 0.0 < horizon <= 10.0, "shaping_horizon_s", "in (0, 10]", horizon)
     size = config.render_size
-    check(len(size) == 2 and all(16 <= int(x) <= 4096 for x in size), "render_size",
-          "(height, width) in pixels, each in [16, 4096]", size)
+    check(isinstance(size, tuple) and len(size) == 2 and all(_is_integer(x) and 16 <= x <= 4096 for x in size),
+          "render_size", "(height, width) in pixels, each in [16, 4096]", size)
+
+
+def plain(config: EnvConfig) -> EnvConfig:
+    """``config`` (validated) with NumPy scalars made Python's own: ints, floats and bools."""
+    return dataclasses.replace(
+        config, oracle=None if config.oracle is None else bool(config.oracle),
+        control_period_s=float(config.control_period_s), max_objects=int(config.max_objects),
+        bomb_ends_episode=bool(config.bomb_ends_episode),
+        render_size=tuple(int(x) for x in config.render_size),
+        **{name: float(getattr(config, name)) for name in ("slice_reward", "bump_penalty", "bomb_penalty",
+                                                            "limit_penalty", "shaping_per_m", "shaping_horizon_s")})
+
+
+def _is_flag(value: object) -> bool:
+    """True for a Python or NumPy bool."""
+    return isinstance(value, (bool, np.bool_))
+
+
+def _is_number(value: object) -> bool:
+    """True for a real number that is not a bool (a bool where a number belongs is a mistake)."""
+    return isinstance(value, numbers.Real) and not _is_flag(value)
+
+
+def _is_integer(value: object) -> bool:
+    """True for an integer that is not a bool."""
+    return isinstance(value, numbers.Integral) and not _is_flag(value)

@@ -19,7 +19,7 @@ from gymnasium import spaces
 from pydrake.systems.framework import Context
 
 from fruitninja.envs.command import JointReference
-from fruitninja.envs.config import EnvConfig, EnvConfigError, parse_observations, validate_env_config
+from fruitninja.envs.config import EnvConfig, EnvConfigError, parse_observations, plain, validate_env_config
 from fruitninja.envs.observations import (
     arm_features,
     blade_features,
@@ -71,8 +71,8 @@ class FruitNinjaEnv(gym.Env):
                                  f"{', '.join(f.name for f in dataclasses.fields(EnvConfig))})")
         if "observations" in settings:
             settings["observations"] = parse_observations(settings["observations"])
-        if "render_size" in settings:
-            settings["render_size"] = tuple(int(x) for x in settings["render_size"])
+        if isinstance(settings.get("render_size"), (list, np.ndarray)):
+            settings["render_size"] = tuple(settings["render_size"])
         config = EnvConfig(**settings)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise EnvConfigError(f"render_mode must be one of {', '.join(self.metadata['render_modes'])} or None, "
@@ -83,6 +83,7 @@ class FruitNinjaEnv(gym.Env):
         base = dataclasses.replace(base, record_replay=False, perception=perception)
         validate(base)
         validate_env_config(config, base.sim.time_step_s)
+        config = plain(config)
 
         self.config = config
         self.render_mode = render_mode
@@ -141,12 +142,14 @@ class FruitNinjaEnv(gym.Env):
         return observation, self._info([], False, offered)
 
     def step(self, action):
-        """Simulate one control period with ``action``; returns (observation, reward, terminated, truncated, info)."""
+        """Simulate one control period with ``action`` (one number per joint, clipped to [-1, 1]); returns
+        (observation, reward, terminated, truncated, info)."""
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=float)
         if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be {self.action_space.shape[0]} finite numbers in [-1, 1], got {action!r}")
+            raise ValueError(f"action must be {self.action_space.shape[0]} finite numbers (each clipped to [-1, 1]), "
+                             f"got {action!r}")
         root = self._root()
         self._reference.apply(root, action, self.config.control_period_s)
         self._steps += 1
