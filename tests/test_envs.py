@@ -30,6 +30,7 @@ from fruitninja.envs.observations import OBJECT_FEATURES, prediction_from_record
 from fruitninja.envs.policies import PlannerPolicy, make_policy
 from fruitninja.envs.rewards import edge_to_path_distance, step_reward
 from fruitninja.envs.vector import (
+    SPIN_WAIT_S,
     PollingConnection,
     PollingWorker,
     available_cpus,
@@ -471,3 +472,8 @@ def test_the_arm_and_its_reference_start_where_the_scenario_rests_them():
         observation, *_ = env.step(np.zeros(7))
     assert np.allclose(observation["arm"][:7], EDGE_UP_Q, atol=1e-3)
     env.close()
+
+
+def test_the_bench_help_states_the_default_spin_wait():
+    text = " ".join(CliRunner().invoke(main, ["bench", "env", "--help"]).output.split())
+    assert f"Default: {1000 * SPIN_WAIT_S:g} ms" in text

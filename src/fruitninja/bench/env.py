@@ -317,8 +317,8 @@ def _parse_processes(text: str) -> list[int]:
               help="Keep each AsyncVectorEnv process to one CPU (round robin over this process's CPUs).")
 @click.option("--spin-wait-ms", "spin_wait_text", default=None, metavar="MS",
               help="How long (ms) each AsyncVectorEnv process polls its pipe for its next action, yielding its CPU "
-                   "between polls, before it blocks; 0 blocks at once, as Gymnasium's own worker does. Default: "
-                   "fruitninja.envs.vector.SPIN_WAIT_S.")
+                   "between polls, before it blocks; 0 blocks at once, as Gymnasium's own worker does. Default: 5 ms "
+                   "(fruitninja.envs.vector.SPIN_WAIT_S).")
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False), help=SCENARIO_HELP)
 @click.option("--set", "overrides", multiple=True, metavar="YAML", help=SET_HELP)
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), help="Also write OUT/env_bench.json.")
