@@ -193,6 +193,8 @@ def _result(fruits, plans, swings, oracle: bool = True, end_s: float = 4.0) -> E
     ("its swing was given up for another fruit",
      "its swing (planned at t=0.300 s to cut at 1.200 s) was given up at t=0.800 s for fruit 1 (by the plan at "
      "t=0.700 s): left uncut: no order of swings reaches it as well as fruit 1"),
+    ("its swing was given up for two tracks of another fruit",
+     "(by the plan at t=0.700 s): left uncut: no order of swings reaches it as well as fruit 1, cut instead"),
     ("its swing was given up, then a plan for it stopped the arm",
      "its swing (planned at t=0.300 s to cut at 1.200 s) was given up at t=0.800 s for fruit 1 (by the plan at "
      "t=0.700 s)"),
@@ -241,7 +243,18 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
                                  blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
                                  fits_tolerance=True, target_fruit_id=1)]
         other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
-                                      "fruit 5, which are cut instead", target_fruit_id=0)]
+                                      "fruit 5, cut instead", target_fruit_id=0)]
+        fruit, plans, swings = _fruit(0), [own, other], [own, other]
+    elif case == "its swing was given up for two tracks of another fruit":
+        own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
+        other.plan_time_s = 0.7
+        # Perception tracked fruit 1 twice (tracks 5 and 6), and the plan would cut both: fruit 1 is named once.
+        other.cuts = [PlannedCut(fruit_id=track, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
+                                 blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
+                                 blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
+                                 fits_tolerance=True, target_fruit_id=1) for track in (5, 6)]
+        other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
+                                      "fruit 5 and fruit 6, cut instead", target_fruit_id=0)]
         fruit, plans, swings = _fruit(0), [own, other], [own, other]
     elif case == "its swing was given up, then a plan for it stopped the arm":
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)

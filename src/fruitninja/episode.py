@@ -462,7 +462,17 @@ def _named_by_launch(text: str, plan: SwingPlan) -> str:
         target = launched.get(int(match.group(1)))
         return match.group(0) if target is None else f"fruit {target}"
 
-    return re.sub(r"\bfruit (\d+)", rename, text)
+    return _LISTED_NAMES.sub(_once_each, re.sub(r"\bfruit (\d+)", rename, text))
+
+
+_LISTED_NAMES = re.compile(r"(?:fruit|the bomb) \d+(?:(?:, | and )(?:fruit|the bomb) \d+)+")
+"""A list of objects in the planner's words: "fruit 3, fruit 5 and the bomb 4"."""
+
+
+def _once_each(match: re.Match) -> str:
+    """A listed name once (two tracks of one launched fruit, renamed, would name it twice), in the list's words."""
+    names = list(dict.fromkeys(re.split(r", | and ", match.group(0))))
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
 
 def _taken_over_by(result: EpisodeResult, swing: SwingPlan, fruit_id: int) -> SwingPlan | None:

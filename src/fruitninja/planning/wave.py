@@ -1099,7 +1099,7 @@ class PlanningRound:
                     "best cut point")
         if fruit_id in self.reached and best.steps:
             others = self.describe([step.candidate.fruit_id for step in best.steps])
-            return f"left uncut: no order of swings reaches it as well as {others}, which are cut instead"
+            return f"left uncut: no order of swings reaches it as well as {others}, cut instead"
         notes = self.notes.get(fruit_id, {})
         for category in REASON_ORDER:
             if category in notes:
