@@ -164,6 +164,13 @@ def _plan(fruit_id: int | None, success: bool, message: str = "ok", start: float
                      target_fruit_id=fruit_id, trajectory=object() if success else None)
 
 
+def _planned_cut(track: int, target_fruit_id: int) -> PlannedCut:
+    """A cut at 1.3 s of perception's track ``track``, which was the launched fruit ``target_fruit_id``."""
+    return PlannedCut(fruit_id=track, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0, blade_normal_speed_mps=3.0,
+                      normal_speed_mps=3.0, required_normal_speed_mps=1.0, blade_alone_ratio=2.0, edge_angle_deg=5.0,
+                      cut_point_uncertainty_m=0.01, fits_tolerance=True, target_fruit_id=target_fruit_id)
+
+
 def _contact(fruit_id: int, time_s: float, angle: float, margin: float) -> CutEvent:
     return CutEvent(fruit_id=fruit_id, time_s=time_s, point_W=np.zeros(3), blade_speed_mps=2.0,
                     relative_speed_mps=1.5, edge_angle_deg=angle, energy_margin_j=margin, outcome="bumped")
@@ -238,10 +245,7 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
         other.plan_time_s = 0.7
         # The planner names perception's tracks (4 and 5 here); the reason names the launched fruit.
-        other.cuts = [PlannedCut(fruit_id=5, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
-                                 blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
-                                 blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
-                                 fits_tolerance=True, target_fruit_id=1)]
+        other.cuts = [_planned_cut(5, target_fruit_id=1)]
         other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
                                       "fruit 5, cut instead", target_fruit_id=0)]
         fruit, plans, swings = _fruit(0), [own, other], [own, other]
@@ -249,10 +253,7 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
         other.plan_time_s = 0.7
         # Perception tracked fruit 1 twice (tracks 5 and 6), and the plan would cut both: fruit 1 is named once.
-        other.cuts = [PlannedCut(fruit_id=track, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
-                                 blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
-                                 blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
-                                 fits_tolerance=True, target_fruit_id=1) for track in (5, 6)]
+        other.cuts = [_planned_cut(track, target_fruit_id=1) for track in (5, 6)]
         other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
                                       "fruit 5 and fruit 6, cut instead", target_fruit_id=0)]
         fruit, plans, swings = _fruit(0), [own, other], [own, other]
@@ -322,10 +323,7 @@ def test_a_fruit_out_of_reach_at_last_is_told_by_the_plan_that_last_left_it_for_
 
     # A later plan planned a cut of it: what came before that no longer explains the miss.
     planned = weighing(0.8, OUT_OF_REACH)
-    planned.cuts = [PlannedCut(fruit_id=4, time_s=1.3, point_W=np.zeros(3), blade_speed_mps=3.0,
-                               blade_normal_speed_mps=3.0, normal_speed_mps=3.0, required_normal_speed_mps=1.0,
-                               blade_alone_ratio=2.0, edge_angle_deg=5.0, cut_point_uncertainty_m=0.01,
-                               fits_tolerance=True, target_fruit_id=0)]
+    planned.cuts = [_planned_cut(4, target_fruit_id=0)]
     result = _result([fruit, _fruit(1, "sliced")], [busy, planned, past, failed], [])
     assert _reason(fruit, result, latest_cut_s=3.7) == f"the plan at t=1.900 s failed: {OUT_OF_REACH}"
 

@@ -17,6 +17,10 @@ import numpy as np
 OBSERVATION_KINDS = ("state", "rgbd")
 """``state``: the arm and the tracked objects as numbers; ``rgbd``: the camera's colour and depth images."""
 
+WEIGHT_SETTINGS = ("slice_reward", "bump_penalty", "bomb_penalty", "limit_penalty", "shaping_per_m")
+"""The reward's weights, each in [0, 1000] (see ``EnvConfig``)."""
+
+
 class EnvConfigError(ValueError):
     """An environment setting out of its accepted range; the message names the setting."""
 
@@ -85,7 +89,7 @@ def validate_env_config(config: EnvConfig, time_step_s: float) -> None:
           f"a multiple of the physics step sim.time_step_s = {time_step_s:g} s, at most 1 s", period)
     check(_is_integer(config.max_objects) and 1 <= config.max_objects <= 64, "max_objects", "an integer in [1, 64]",
           config.max_objects)
-    for name in ("slice_reward", "bump_penalty", "bomb_penalty", "limit_penalty", "shaping_per_m"):
+    for name in WEIGHT_SETTINGS:
         value = getattr(config, name)
         check(_is_number(value) and math.isfinite(value) and 0.0 <= value <= 1000.0, name, "in [0, 1000]", value)
     horizon = config.shaping_horizon_s
@@ -102,8 +106,7 @@ def plain(config: EnvConfig) -> EnvConfig:
         control_period_s=float(config.control_period_s), max_objects=int(config.max_objects),
         bomb_ends_episode=bool(config.bomb_ends_episode),
         render_size=tuple(int(x) for x in config.render_size),
-        **{name: float(getattr(config, name)) for name in ("slice_reward", "bump_penalty", "bomb_penalty",
-                                                            "limit_penalty", "shaping_per_m", "shaping_horizon_s")})
+        **{name: float(getattr(config, name)) for name in (*WEIGHT_SETTINGS, "shaping_horizon_s")})
 
 
 def _is_flag(value: object) -> bool:
