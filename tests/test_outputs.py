@@ -241,21 +241,15 @@ def test_reason_says_why_a_fruit_was_not_sliced(case, expected):
         stop = _plan(0, False, "no cut time along its predicted path is within reach", start=1.3, end=1.6)
         stop.plan_time_s, stop.purpose, stop.trajectory = 1.25, "stop", object()
         fruit, plans, swings = _fruit(0), [own, stop], [own, stop]
-    elif case == "its swing was given up for another fruit":
+    elif case in ("its swing was given up for another fruit", "its swing was given up for two tracks of another fruit"):
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
         other.plan_time_s = 0.7
-        # The planner names perception's tracks (4 and 5 here); the reason names the launched fruit.
-        other.cuts = [_planned_cut(5, target_fruit_id=1)]
+        # The planner names perception's tracks (4 and 5 here, or fruit 1 tracked twice as 5 and 6); the reason
+        # names the launched fruit, once.
+        tracks = (5,) if case == "its swing was given up for another fruit" else (5, 6)
+        other.cuts = [_planned_cut(track, target_fruit_id=1) for track in tracks]
         other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
-                                      "fruit 5, cut instead", target_fruit_id=0)]
-        fruit, plans, swings = _fruit(0), [own, other], [own, other]
-    elif case == "its swing was given up for two tracks of another fruit":
-        own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
-        other.plan_time_s = 0.7
-        # Perception tracked fruit 1 twice (tracks 5 and 6), and the plan would cut both: fruit 1 is named once.
-        other.cuts = [_planned_cut(track, target_fruit_id=1) for track in (5, 6)]
-        other.skipped = [SkippedFruit(fruit_id=4, reason="left uncut: no order of swings reaches it as well as "
-                                      "fruit 5 and fruit 6, cut instead", target_fruit_id=0)]
+                                      f"{' and '.join(f'fruit {t}' for t in tracks)}, cut instead", target_fruit_id=0)]
         fruit, plans, swings = _fruit(0), [own, other], [own, other]
     elif case == "its swing was given up, then a plan for it stopped the arm":
         own, other = _plan(0, True), _plan(1, True, start=0.8, end=1.6)
